@@ -19,12 +19,47 @@ use seer_var::models::spec;
 use seer_var::models::superpoint::{LightGlue, SpFeatures, SuperPoint};
 use seer_var::models::{DepthAnythingV2, Detection};
 use seer_var::perception::depth::{DepthEstimator, DepthKind};
+use seer_var::perception::keyframes::{KeyframeOptions, KeyframePolicy};
 use std::path::{Path, PathBuf};
 use std::process::Command;
-use std::sync::OnceLock;
+use std::sync::atomic::AtomicBool;
+use std::sync::{Arc, OnceLock};
 use std::time::Instant;
 
 const ROOT: &str = env!("CARGO_MANIFEST_DIR");
+
+/// Counts this binary's Rust heap allocations per thread (ONNX Runtime's and OpenCV's C++
+/// buffers do not go through it), for the allocation figures of the Alg. 1 ONNX path.
+struct CountingAlloc;
+
+thread_local! {
+    static THREAD_ALLOCS: std::cell::Cell<u64> = const { std::cell::Cell::new(0) };
+}
+
+// SAFETY: forwards to the system allocator; the counter is a thread-local without allocation.
+unsafe impl std::alloc::GlobalAlloc for CountingAlloc {
+    unsafe fn alloc(&self, l: std::alloc::Layout) -> *mut u8 {
+        let _ = THREAD_ALLOCS.try_with(|c| c.set(c.get() + 1));
+        // SAFETY: same contract as the caller's.
+        unsafe { std::alloc::System.alloc(l) }
+    }
+    unsafe fn dealloc(&self, p: *mut u8, l: std::alloc::Layout) {
+        // SAFETY: same contract as the caller's.
+        unsafe { std::alloc::System.dealloc(p, l) }
+    }
+    unsafe fn realloc(&self, p: *mut u8, l: std::alloc::Layout, n: usize) -> *mut u8 {
+        let _ = THREAD_ALLOCS.try_with(|c| c.set(c.get() + 1));
+        // SAFETY: same contract as the caller's.
+        unsafe { std::alloc::System.realloc(p, l, n) }
+    }
+}
+
+#[global_allocator]
+static ALLOC: CountingAlloc = CountingAlloc;
+
+fn thread_allocs() -> u64 {
+    THREAD_ALLOCS.with(|c| c.get())
+}
 
 /// The test-model folder, or why the tests cannot run.
 fn models_dir() -> Result<PathBuf, String> {
@@ -380,7 +415,42 @@ fn gpu_provider_on_a_cpu_build_is_an_error_not_a_panic() {
             // An ONNX Runtime with GPU support and a GPU: the session opens.
             Ok(_) => eprintln!("{p:?} available here"),
         }
+        // The documented fallback: the provider is skipped and the model runs on the CPU.
+        let fallback = ModelsConfig {
+            providers: vec![p, Provider::Cpu],
+            provider_fallback: true,
+            ..ModelsConfig::conventional(&dir)
+        };
+        let mut d = DepthAnythingV2::new(&fallback).unwrap();
+        let map = d
+            .estimate(&frame(bgr(48, 64, 255.0)))
+            .unwrap()
+            .expect("a map");
+        assert!((*map.values.at_2d::<f32>(10, 10).unwrap() - mean_norm(255)).abs() < 1e-4);
     }
+}
+
+#[test]
+fn runtime_with_dynamic_onnx_and_no_models_fails_at_start_up_naming_the_keys() {
+    let tmp = tempfile::tempdir().unwrap();
+    let drive = tmp.path().join("drive");
+    alg1_drive(&drive, 200.0, 200.0);
+    let toml = format!(
+        "[input]\nsource = \"replay:{}\"\n[output]\ndir = \"{}\"\nsinks = [\"null\"]\n[stages]\ndynamic = \"onnx\"\n",
+        drive.display(),
+        tmp.path().join("run").display()
+    );
+    let cfg = seer_var::config::Config::parse(&toml, "no-models config").unwrap();
+    let e = match seer_var::runtime::app::run(&cfg, None, false, Arc::new(AtomicBool::new(false))) {
+        Ok(_) => panic!("dynamic = \"onnx\" without [models] was accepted"),
+        Err(e) => format!("{e:#}"),
+    };
+    assert!(
+        e.contains("[stages] dynamic = \"onnx\"")
+            && e.contains("detector, segment_encoder, segment_decoder"),
+        "{e}"
+    );
+    assert!(!tmp.path().join("run/stats.json").exists());
 }
 
 /// Not an assertion on time: prints per-backend CPU latency on the test models (report figure).
@@ -427,6 +497,38 @@ fn backend_latency_on_test_models() {
         "sam2 encode + 1 box 640x480",
         Box::new(move || t.start(&mut s, &img, &det).unwrap()),
     );
+    // Alg. 1 on the ONNX path, 640 × 480, 4 objects: one policy step on a keyframe (s_tra +
+    // d_det + s_seg, the encoder run once) and between keyframes (s_tra only). The frame
+    // number changes each call so SAM2 re-encodes as on a real drive.
+    for (k, what) in [
+        (1, "keyframe: track + detect + segment"),
+        (1000, "tracked frame"),
+    ] {
+        let mut b = seer_var::models::dynamic_backends(&cfg).unwrap();
+        let mut policy = KeyframePolicy::new(KeyframeOptions {
+            interval_k: k,
+            ..KeyframeOptions::default()
+        })
+        .unwrap();
+        let mut f = frame(bgr(480, 640, 200.0));
+        let mut dynamic = Mat::default();
+        time(
+            &format!("alg1 onnx step 640x480, 4 objects, {what}"),
+            Box::new(move || {
+                f.index += 1;
+                let r = policy
+                    .step(
+                        &f,
+                        &mut *b.detector,
+                        &mut *b.segmenter,
+                        &mut *b.tracker,
+                        &mut dynamic,
+                    )
+                    .unwrap();
+                assert_eq!(r.objects, 4);
+            }),
+        );
+    }
     let gray = Mat::new_rows_cols_with_default(480, 640, CV_8UC1, Scalar::all(7.0)).unwrap();
     let mut sp = SuperPoint::new(&cfg).unwrap();
     let mut lg = LightGlue::new(&cfg).unwrap();
@@ -443,4 +545,249 @@ fn backend_latency_on_test_models() {
         "lightglue 1x1",
         Box::new(move || lg.match_features(&f2, &f2, &mut m).unwrap()),
     );
+}
+
+/// The test detector's four dynamic objects on a 160 × 120 frame (`[x0, y0, x1, y1]`):
+/// steering wheel, person, motorbike, bicycle (the "car" lies on the ticket and is removed).
+const ALG1_BOXES: [[i32; 4]; 4] = [
+    [48, 84, 112, 108],
+    [24, 24, 56, 96],
+    [104, 60, 120, 84],
+    [48, 24, 80, 48],
+];
+/// The e2e drive: 20 frames of 160 × 120, K = 5, frame 7 black (SAM2's predicted IoU
+/// collapses there: the tracker loses every mask and the fresh masks are not trusted).
+const E2E_FRAMES: usize = 20;
+const E2E_BLACK: usize = 7;
+
+/// A replay drive of `E2E_FRAMES` frames, `left` grey on x < 80 and `right` on x ≥ 80, black
+/// at `E2E_BLACK`.
+fn alg1_drive(dir: &Path, left: f64, right: f64) {
+    use seer_var::capture::replay::{ReplayMeta, ReplayWriter, FORMAT};
+    let meta = ReplayMeta {
+        format: FORMAT.into(),
+        name: "alg1-onnx".into(),
+        fps: 30.0,
+        width: 160,
+        height: 120,
+        camera: seer_var::geometry::Camera::pinhole(160, 120, 100.0, 100.0, 80.0, 60.0).params,
+        vehicle: None,
+    };
+    let mut w = ReplayWriter::create(dir, meta).unwrap();
+    for i in 0..E2E_FRAMES {
+        let mut img = bgr(120, 160, left);
+        Mat::roi_mut(&mut img, Rect::new(80, 0, 80, 120))
+            .unwrap()
+            .set_to_def(&Scalar::all(right))
+            .unwrap();
+        if i == E2E_BLACK {
+            img = bgr(120, 160, 0.0);
+        }
+        w.write_frame(
+            i as u64,
+            1_000_000_000 + i as i64 * 33_333_333,
+            &img,
+            None,
+            None,
+        )
+        .unwrap();
+    }
+    w.finish().unwrap();
+}
+
+/// Runs the runtime on `drive` with `[stages] depth = depth, dynamic = "onnx"`, K = 5,
+/// labels saved; returns stats.json and the label images.
+fn run_alg1(models: &Path, drive: &Path, out: &Path, depth: &str) -> (serde_json::Value, Vec<Mat>) {
+    let toml = format!(
+        r#"
+[input]
+source = "replay:{drive}"
+[output]
+dir = "{out}"
+sinks = ["null"]
+save_labels = true
+[runtime]
+mode = "lockstep"
+[stages]
+depth = "{depth}"
+dynamic = "onnx"
+[perception.dynamic]
+interval_k = 5
+[models]
+dir = "{models}"
+depth = "{d}"
+detector = "{g}"
+segment_encoder = "{e}"
+segment_decoder = "{s}"
+"#,
+        drive = drive.display(),
+        out = out.display(),
+        models = models.display(),
+        d = file_names::DEPTH,
+        g = file_names::DETECTOR,
+        e = file_names::SEGMENT_ENCODER,
+        s = file_names::SEGMENT_DECODER,
+    );
+    let cfg = seer_var::config::Config::parse(&toml, "alg1 e2e config").unwrap();
+    seer_var::runtime::app::run(&cfg, None, false, Arc::new(AtomicBool::new(false))).unwrap();
+    let stats: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("stats.json")).unwrap()).unwrap();
+    let labels = (0..E2E_FRAMES)
+        .map(|i| {
+            let p = out.join(format!("labels/{i:06}.png"));
+            let m =
+                opencv::imgcodecs::imread(p.to_str().unwrap(), opencv::imgcodecs::IMREAD_UNCHANGED)
+                    .unwrap();
+            assert!(!m.empty(), "{} missing", p.display());
+            m
+        })
+        .collect();
+    (stats, labels)
+}
+
+/// Pixels labelled dynamic (2) that are outside the union of the boxes, and box pixels that
+/// are not labelled dynamic.
+fn dynamic_mismatch(labels: &Mat, boxes: &[[i32; 4]]) -> (usize, usize) {
+    let inside = |x: i32, y: i32| {
+        boxes
+            .iter()
+            .any(|b| x >= b[0] && x < b[2] && y >= b[1] && y < b[3])
+    };
+    let (mut extra, mut missing) = (0, 0);
+    for y in 0..labels.rows() {
+        for x in 0..labels.cols() {
+            let dynm = *labels.at_2d::<u8>(y, x).unwrap() == 2;
+            match (dynm, inside(x, y)) {
+                (true, false) => extra += 1,
+                (false, true) => missing += 1,
+                _ => {}
+            }
+        }
+    }
+    (extra, missing)
+}
+
+/// Alg. 1's schedule on the e2e drive: detections at 0, 5 (every K), 7 (on loss), 12, 17;
+/// B(t) is the four boxes on every frame from a keyframe to the black frame and after 12,
+/// empty from 7 (the untrusted masks are dropped) until the next scheduled detection.
+fn assert_alg1_schedule(stats: &serde_json::Value, labels: &[Mat]) {
+    assert_eq!(stats["frames_out"], E2E_FRAMES);
+    assert_eq!(
+        stats["counters"]["alg1_detections"], 5,
+        "{}",
+        stats["counters"]
+    );
+    assert_eq!(
+        stats["counters"]["alg1_redetect_on_loss"], 1,
+        "{}",
+        stats["counters"]
+    );
+    for (i, l) in labels.iter().enumerate() {
+        let tracked = !(E2E_BLACK..12).contains(&i);
+        let want: &[[i32; 4]] = if tracked { &ALG1_BOXES } else { &[] };
+        assert_eq!(dynamic_mismatch(l, want), (0, 0), "frame {i}: B(t)");
+    }
+}
+
+#[test]
+fn runtime_with_dynamic_onnx_runs_alg1_on_grounding_dino_and_sam2() {
+    let dir = dir_or_skip!();
+    let tmp = tempfile::tempdir().unwrap();
+    let drive = tmp.path().join("drive");
+    alg1_drive(&drive, 200.0, 200.0);
+    let (stats, labels) = run_alg1(&dir, &drive, &tmp.path().join("run"), "none");
+    assert_alg1_schedule(&stats, &labels);
+}
+
+/// The paper's full perception: Depth Anything V2 → Alg. 2 with B(t) from Grounding DINO +
+/// SAM2. The test depth model gives brightness, so the bright left half (230) is near (cabin,
+/// label 1) and the right half (150) far (exterior, 0); the black frame has no known depth.
+#[test]
+fn runtime_with_depth_and_dynamic_onnx_is_the_full_pipeline() {
+    let dir = dir_or_skip!();
+    let tmp = tempfile::tempdir().unwrap();
+    let drive = tmp.path().join("drive");
+    alg1_drive(&drive, 230.0, 150.0);
+    let (stats, labels) = run_alg1(&dir, &drive, &tmp.path().join("run"), "onnx");
+    assert_alg1_schedule(&stats, &labels);
+    eprintln!("split_source: {}", stats["split_source"]);
+    assert_eq!(
+        stats["split_source"]["depth"], E2E_FRAMES,
+        "{}",
+        stats["split_source"]
+    );
+    for (i, l) in labels.iter().enumerate().filter(|(i, _)| *i != E2E_BLACK) {
+        let (mut cabin_bad, mut ext_bad) = (0, 0);
+        for y in 0..120 {
+            for x in 0..160 {
+                let v = *l.at_2d::<u8>(y, x).unwrap();
+                if v == 2 {
+                    continue;
+                }
+                // A few columns either side of the seam get interpolated depth.
+                if x < 76 && v != 1 {
+                    cabin_bad += 1;
+                }
+                if x >= 84 && v != 0 {
+                    ext_bad += 1;
+                }
+            }
+        }
+        assert_eq!((cabin_bad, ext_bad), (0, 0), "frame {i}: split");
+    }
+}
+
+/// Rust allocations of one Alg. 1 step on the ONNX path after warm-up (a measurement printed
+/// for the report; asserted only to stay flat: a tracked frame allocates the same as the last).
+#[test]
+fn alg1_onnx_steady_state_allocations_do_not_grow() {
+    let dir = dir_or_skip!();
+    let mut b = seer_var::models::dynamic_backends(&ModelsConfig::conventional(&dir)).unwrap();
+    let mut policy = KeyframePolicy::new(KeyframeOptions {
+        interval_k: 4,
+        ..KeyframeOptions::default()
+    })
+    .unwrap();
+    let mut f = frame(bgr(120, 160, 200.0));
+    let mut dynamic = Mat::default();
+    let mut per_frame = Vec::new();
+    for i in 0..12u64 {
+        f.index = i;
+        let a0 = thread_allocs();
+        let r = policy
+            .step(
+                &f,
+                &mut *b.detector,
+                &mut *b.segmenter,
+                &mut *b.tracker,
+                &mut dynamic,
+            )
+            .unwrap();
+        per_frame.push((r.detected, thread_allocs() - a0));
+    }
+    eprintln!("alg1 onnx Rust allocations per step (detected, count): {per_frame:?}");
+    // Where they are: one encoder run and one decoder run (ort's Session::run: input and
+    // output name vectors, output values).
+    let mut sam = Sam2::new(&ModelsConfig::conventional(&dir)).unwrap();
+    let mut m = seer_var::models::sam2::ObjectMask::default();
+    sam.set_image(&f).unwrap();
+    sam.segment_box([10.0, 10.0, 50.0, 50.0], None, &mut m)
+        .unwrap();
+    let a0 = thread_allocs();
+    sam.set_image(&f).unwrap();
+    let a1 = thread_allocs();
+    sam.segment_box([10.0, 10.0, 50.0, 50.0], Some([30.0, 30.0]), &mut m)
+        .unwrap();
+    let a2 = thread_allocs();
+    eprintln!(
+        "sam2 encoder run: {} allocations, decoder run: {}",
+        a1 - a0,
+        a2 - a1
+    );
+    let tracked: Vec<u64> = per_frame[4..]
+        .iter()
+        .filter(|(d, _)| !d)
+        .map(|x| x.1)
+        .collect();
+    assert!(tracked.windows(2).all(|w| w[0] == w[1]), "{per_frame:?}");
 }

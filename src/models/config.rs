@@ -14,7 +14,13 @@
 //! superpoint = "superpoint.onnx"
 //! lightglue = "superpoint_lightglue.onnx"
 //! providers = ["cpu"]          # or ["cuda", "cpu"], ["tensorrt", "cuda", "cpu"]
+//! provider_fallback = false    # true: a GPU provider this machine lacks is skipped (warning)
 //! ```
+//!
+//! A GPU provider that the ONNX Runtime library or the machine cannot enable is a start-up
+//! error naming the model, the provider and the library (a CPU-only box silently running
+//! "cuda" would miss every budget); `provider_fallback = true` turns it into a warning and the
+//! session runs on the remaining providers (ONNX Runtime's CPU provider always comes last).
 
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -49,6 +55,8 @@ pub struct ModelsConfig {
     pub ort_library: Option<PathBuf>,
     /// Execution providers in order of preference; the CPU is always the last resort.
     pub providers: Vec<Provider>,
+    /// Skip (with a warning) a GPU provider that cannot be enabled, instead of failing.
+    pub provider_fallback: bool,
     /// Intra-op threads per session (0 = ONNX Runtime's default).
     pub intra_threads: usize,
     /// Depth Anything V2 (d_dep), the fabio-sim/Depth-Anything-ONNX export (`image` → `depth`).
@@ -80,6 +88,7 @@ impl Default for ModelsConfig {
             dir: PathBuf::from("models"),
             ort_library: None,
             providers: vec![Provider::Cpu],
+            provider_fallback: false,
             intra_threads: 0,
             depth: None,
             depth_input_size: DEPTH_INPUT_SIZE_DEFAULT,

@@ -5,8 +5,10 @@
 //! (`perception::depth::DepthMap`, `features::Keypoint`) come from their rooms; this room adds
 //! the ONNX Runtime loading ([`session`]), the export specs checked at start-up ([`spec`]),
 //! shared pre-processing ([`preprocess`]), one file per backend ([`depth`], [`gdino`] with its
-//! [`wordpiece`] tokenizer), and the `models check` tool.
+//! [`wordpiece`] tokenizer), Alg. 1 on Grounding DINO + SAM2 ([`alg1`]), and the `models check`
+//! tool.
 
+pub mod alg1;
 pub mod cli;
 pub mod config;
 pub mod depth;
@@ -18,6 +20,10 @@ pub mod spec;
 pub mod superpoint;
 pub mod wordpiece;
 
+#[cfg(test)]
+pub(crate) mod test_models;
+
+pub use alg1::dynamic_backends;
 pub use cli::{run_cli, ModelsArgs};
 pub use config::{ModelsConfig, Provider};
 pub use depth::DepthAnythingV2;

@@ -1,5 +1,6 @@
 //! SAM2 (s_seg, s_tra) on ONNX Runtime: masks from box prompts, and mask tracking between
-//! keyframes by prompting the decoder with the previous mask's box and centroid.
+//! keyframes by prompting the decoder with the previous mask's box and an inner point
+//! (centroid, or the pixel farthest from the edge when the centroid falls outside).
 //!
 //! Export: ibaiGorordo/ONNX-SAM2-Segment-Anything (also used by X-AnyLabeling). Encoder:
 //! `image` [1,3,1024,1024] (ImageNet-normalised RGB, the frame stretched to the input) →
@@ -42,6 +43,18 @@ const LABEL_POINT: f32 = 1.0;
 const LABEL_BOX_TL: f32 = 2.0;
 const LABEL_BOX_BR: f32 = 3.0;
 
+/// Identity of an encoded frame: (index, t_ns, rows, cols). Alg. 1 calls the tracker and then
+/// the segmenter on the same frame; this key lets the second reuse the first's encoding.
+type FrameKey = (u64, i64, i32, i32);
+
+/// The s_tra loss rule: whether a mask re-predicted at `area` pixels with predicted IoU `iou`,
+/// from a mask of `prev_area` pixels, is lost (then Alg. 1 re-detects).
+pub fn is_lost(prev_area: usize, iou: f32, area: usize) -> bool {
+    iou < TRACK_MIN_IOU
+        || area < TRACK_MIN_AREA_PX
+        || (area as f64) < TRACK_MIN_AREA_RATIO * prev_area as f64
+}
+
 /// One object mask at frame size.
 #[derive(Debug, Default)]
 pub struct ObjectMask {
@@ -62,6 +75,8 @@ pub struct Sam2 {
     enc_hw: (i32, i32),
     mask_in_hw: (usize, usize),
     frame_hw: (i32, i32),
+    encoded: Option<FrameKey>,
+    encoder_runs: u64,
     resized: Mat,
     blob: Vec<f32>,
     feats: [([usize; 4], Vec<f32>); 3],
@@ -99,6 +114,8 @@ impl Sam2 {
             enc_hw,
             mask_in_hw,
             frame_hw: (0, 0),
+            encoded: None,
+            encoder_runs: 0,
             resized: Mat::default(),
             blob: Vec::new(),
             feats: Default::default(),
@@ -109,8 +126,25 @@ impl Sam2 {
         })
     }
 
-    /// Encodes a frame (once per frame; prompts then reuse the features).
+    /// Encodes `frame` unless it is the frame encoded last (same index, time and size):
+    /// the image encoder runs once per frame however many stages prompt it. Returns whether
+    /// it ran.
+    pub fn ensure_image(&mut self, frame: &Frame) -> anyhow::Result<bool> {
+        if self.encoded == Some(frame_key(frame)) {
+            return Ok(false);
+        }
+        self.set_image(frame)?;
+        Ok(true)
+    }
+
+    /// How many times the image encoder has run (tests check it runs once per frame).
+    pub fn encoder_runs(&self) -> u64 {
+        self.encoder_runs
+    }
+
+    /// Encodes a frame (always; prompts then reuse the features). See [`Sam2::ensure_image`].
     pub fn set_image(&mut self, frame: &Frame) -> anyhow::Result<()> {
+        self.encoded = None;
         let (eh, ew) = self.enc_hw;
         imagenet_blob(
             &frame.image,
@@ -146,6 +180,8 @@ impl Sam2 {
             slot.1.extend_from_slice(data);
         }
         self.frame_hw = (frame.image.rows(), frame.image.cols());
+        self.encoded = Some(frame_key(frame));
+        self.encoder_runs += 1;
         Ok(())
     }
 
@@ -227,34 +263,22 @@ impl Sam2 {
             .max_by(|a, b| ious[*a].total_cmp(&ious[*b]))
             .unwrap_or(0);
         let plane = (h * w) as usize;
-        let logits = Mat::new_rows_cols_with_data(h, w, &masks[best * plane..(best + 1) * plane])?;
+        let view = Mat::new_rows_cols_with_data(h, w, &masks[best * plane..(best + 1) * plane])?;
+        let thr = core::Scalar::all(f64::from(MASK_LOGIT_THRESHOLD));
+        // Logits > threshold → 255, straight into the caller's (reused) CV_8UC1 mask.
         if (h, w) != (rows, cols) {
             imgproc::resize(
-                &logits,
+                &view,
                 &mut self.logits,
                 Size::new(cols, rows),
                 0.0,
                 0.0,
                 imgproc::INTER_LINEAR,
             )?;
-            imgproc::threshold(
-                &self.logits,
-                &mut self.resized,
-                f64::from(MASK_LOGIT_THRESHOLD),
-                255.0,
-                imgproc::THRESH_BINARY,
-            )?;
+            core::compare(&self.logits, &thr, &mut out.mask, core::CMP_GT)?;
         } else {
-            imgproc::threshold(
-                &logits,
-                &mut self.resized,
-                f64::from(MASK_LOGIT_THRESHOLD),
-                255.0,
-                imgproc::THRESH_BINARY,
-            )?;
+            core::compare(&view, &thr, &mut out.mask, core::CMP_GT)?;
         }
-        self.resized
-            .convert_to(&mut out.mask, core::CV_8U, 1.0, 0.0)?;
         out.iou = ious[best];
         describe_mask(out)?;
         Ok(())
@@ -278,10 +302,41 @@ fn describe_mask(m: &mut ObjectMask) -> opencv::Result<()> {
     Ok(())
 }
 
+fn frame_key(frame: &Frame) -> FrameKey {
+    (
+        frame.index,
+        frame.t_ns,
+        frame.image.rows(),
+        frame.image.cols(),
+    )
+}
+
 /// Centroid of a binary mask, if it has pixels.
 fn centroid(mask: &Mat) -> opencv::Result<Option<[f32; 2]>> {
     let mo = imgproc::moments(mask, true)?;
     Ok((mo.m00 > 0.0).then(|| [(mo.m10 / mo.m00) as f32, (mo.m01 / mo.m00) as f32]))
+}
+
+/// A positive point prompt inside a binary mask: its centroid when that pixel is set, else
+/// (a ring, a crescent) the pixel farthest from the mask's edge. `dist` is a reused buffer.
+pub fn inner_point(mask: &Mat, dist: &mut Mat) -> opencv::Result<Option<[f32; 2]>> {
+    let Some(c) = centroid(mask)? else {
+        return Ok(None);
+    };
+    let (x, y) = (c[0] as i32, c[1] as i32);
+    if x >= 0 && y >= 0 && x < mask.cols() && y < mask.rows() && *mask.at_2d::<u8>(y, x)? != 0 {
+        return Ok(Some(c));
+    }
+    imgproc::distance_transform(
+        mask,
+        dist,
+        imgproc::DIST_L2,
+        imgproc::DIST_MASK_3,
+        core::CV_32F,
+    )?;
+    let mut far = core::Point::default();
+    core::min_max_loc(dist, None, None, None, Some(&mut far), &core::no_array())?;
+    Ok(Some([far.x as f32, far.y as f32]))
 }
 
 /// One tracked object.
@@ -301,6 +356,7 @@ pub struct MaskTracker {
     /// Live tracks.
     pub tracks: Vec<Track>,
     tmp: Mat,
+    dist: Mat,
 }
 
 impl MaskTracker {
@@ -334,11 +390,9 @@ impl MaskTracker {
             }
             let prev_area = t.mask.area;
             let bbox = t.mask.bbox;
-            let point = centroid(&t.mask.mask)?;
+            let point = inner_point(&t.mask.mask, &mut self.dist)?;
             sam.segment_box(bbox, point, &mut t.mask)?;
-            t.lost = t.mask.iou < TRACK_MIN_IOU
-                || t.mask.area < TRACK_MIN_AREA_PX
-                || (t.mask.area as f64) < TRACK_MIN_AREA_RATIO * prev_area as f64;
+            t.lost = is_lost(prev_area, t.mask.iou, t.mask.area);
             any_lost |= t.lost;
         }
         Ok(any_lost)

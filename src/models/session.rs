@@ -7,7 +7,7 @@
 
 use super::config::{ModelsConfig, Provider};
 use super::spec::{self, DType, ModelSpec};
-use anyhow::{anyhow, Context as _};
+use anyhow::anyhow;
 use ort::environment::Environment;
 use ort::session::builder::SessionBuilder;
 use ort::session::Session;
@@ -207,7 +207,23 @@ impl Model {
         let wrap = |e: String| anyhow!("{}: {e}", path.display());
         let mut builder = Session::builder(&env).map_err(|e| wrap(e.to_string()))?;
         for p in &cfg.providers {
-            append_gpu_provider(&mut builder, *p).with_context(|| format!("{}", path.display()))?;
+            match append_gpu_provider(&mut builder, *p) {
+                Ok(()) => {}
+                Err(e) if cfg.provider_fallback => tracing::warn!(
+                    model = %path.display(),
+                    "{e:#}; [models] provider_fallback = true: using the next provider"
+                ),
+                Err(e) => {
+                    return Err(e.context(format!(
+                    "{} (ONNX Runtime library {}; use a GPU build of ONNX Runtime, set [models] \
+                         providers = [\"cpu\"], or provider_fallback = true to fall back)",
+                    path.display(),
+                    find_library(cfg)
+                        .map(|l| l.display().to_string())
+                        .unwrap_or_default()
+                )))
+                }
+            }
         }
         if cfg.intra_threads > 0 {
             builder = builder

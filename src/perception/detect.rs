@@ -2,7 +2,8 @@
 //! ("steering wheel, person, car, bicycle, motorbike"; box and text thresholds 0.25,
 //! "ticket" filtered at 0.35 — [`DYNAMIC_PROMPT`], [`BOX_THRESHOLD`], [`TEXT_THRESHOLD`],
 //! [`TICKET_THRESHOLD`]). Backends: [`ReplayDetector`] (ground-truth labels, for tests and for
-//! everything downstream); the ONNX Grounding DINO backend comes in its own issue.
+//! everything downstream) and Grounding DINO on ONNX Runtime
+//! (`crate::models::alg1::GdinoDetector`, `[stages] dynamic = "onnx"`).
 
 use crate::capture::replay::ReplaySequence;
 use crate::capture::Frame;

@@ -1,7 +1,7 @@
 //! Segmentation s_seg and mask tracking s_tra giving the dynamic mask B(t): the
 //! [`Segmenter`] and [`MaskTracker`] traits, the [`ReplaySegmenter`] (ground-truth labels)
-//! and the model-free [`LkMaskTracker`] ([`super::lk_tracker`]). The ONNX SAM2 backends come
-//! in their own issue.
+//! and the model-free [`LkMaskTracker`] ([`super::lk_tracker`]); SAM2 on ONNX Runtime is
+//! `crate::models::alg1::{Sam2Segmenter, Sam2Tracker}` (`[stages] dynamic = "onnx"`).
 
 use super::detect::{dynamic_components, Detection};
 use crate::capture::replay::ReplaySequence;

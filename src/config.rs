@@ -62,12 +62,29 @@ impl Default for RuntimeConfig {
 }
 
 /// `[input]`: where frames come from.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct InputConfig {
     /// Source spec: `replay:DIR` (or a bare folder), `video:FILE`, `v4l:/dev/videoN`,
     /// `aria:FILE.vrs`. `seer-var run --input` overrides it.
     pub source: Option<String>,
+    /// `loop = N`: play a replay drive N times in a row (≥ 1; default 1), e.g. a short drive
+    /// as a 10 000-frame soak run. Times stay strictly increasing (each loop is shifted by
+    /// the drive's span plus one frame period) and frame numbers too (shifted by the last
+    /// number + 1), so intra.tum / extra.tum hold the loops one after the other; CAN is not
+    /// replayed again (X(t) holds its last value after the first loop). `seer-var run
+    /// --loop N` overrides it.
+    #[serde(rename = "loop")]
+    pub loops: usize,
+}
+
+impl Default for InputConfig {
+    fn default() -> Self {
+        InputConfig {
+            source: None,
+            loops: 1,
+        }
+    }
 }
 
 /// `[output]`: what the run writes.
@@ -165,6 +182,11 @@ pub struct SlamConfig {
     pub intra: crate::slam::branch::BranchConfig,
     /// The world branch (extT_C).
     pub extra: crate::slam::branch::BranchConfig,
+    /// `whole_frame = true`: a plain monocular baseline for measurement (issue 5) — no
+    /// context split (no depth, no Alg. 1 / Alg. 2): the extra branch tracks features from
+    /// the whole, unsplit frame with `[features] extra_budget`, and the intra branch is off
+    /// (intra.tum stays empty). Compare its extra.tum with a split run's.
+    pub whole_frame: bool,
 }
 
 impl Default for SlamConfig {
@@ -173,6 +195,7 @@ impl Default for SlamConfig {
         SlamConfig {
             intra: BranchConfig::for_context(crate::Context::Intra),
             extra: BranchConfig::for_context(crate::Context::Extra),
+            whole_frame: false,
         }
     }
 }
@@ -317,6 +340,9 @@ impl Config {
 
     /// Checks values that parse but make no sense; the message names the key.
     pub fn validate(&self) -> Result<(), String> {
+        if self.input.loops == 0 {
+            return Err("input.loop must be at least 1".into());
+        }
         if self.runtime.queue_capacity == 0 {
             return Err("runtime.queue_capacity must be at least 1".into());
         }

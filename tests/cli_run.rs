@@ -140,3 +140,103 @@ fn broken_drive_and_unwritable_output_fail_cleanly() {
     );
     assert!(!err.contains("panicked"), "{err}");
 }
+
+fn read_stats(p: &Path) -> Option<serde_json::Value> {
+    serde_json::from_str(&std::fs::read_to_string(p).ok()?).ok()
+}
+
+fn wait_for<T>(what: &str, mut f: impl FnMut() -> Option<T>) -> T {
+    // Generous: the machine may be loaded; this bounds a hang, it is not a timing assertion.
+    for _ in 0..1200 {
+        if let Some(v) = f() {
+            return v;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    panic!("gave up waiting for {what}");
+}
+
+#[test]
+fn sigusr1_writes_a_stats_snapshot_and_the_run_goes_on() {
+    let tmp = tempfile::tempdir().unwrap();
+    let drive = tmp.path().join("drive");
+    tiny_drive(&drive, 10);
+    let out = tmp.path().join("run");
+    // 10 frames × 100 loops at the recorded 30 FPS: ~33 s if left alone; stopped by SIGINT.
+    let mut child = bin()
+        .args(["run", "--mode", "realtime", "--loop", "100", "--input"])
+        .arg(&drive)
+        .arg("--out")
+        .arg(&out)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let pid = child.id().to_string();
+    // overlays.jsonl is created after the signal handlers are installed.
+    wait_for("overlays.jsonl", || {
+        out.join("overlays.jsonl").exists().then_some(())
+    });
+    let kill = |sig: &str| {
+        assert!(Command::new("kill")
+            .args([sig, &pid])
+            .status()
+            .unwrap()
+            .success());
+    };
+    kill("-USR1");
+    let snap = wait_for("the snapshot", || read_stats(&out.join("stats.json")));
+    assert_eq!(snap["complete"], false, "{snap}");
+    assert!(snap["stages"].as_object().is_some_and(|s| !s.is_empty()));
+    assert!(
+        child.try_wait().unwrap().is_none(),
+        "the run stopped on SIGUSR1"
+    );
+    kill("-INT");
+    let status = child.wait().unwrap();
+    assert!(status.success(), "{status:?}");
+    let fin = read_stats(&out.join("stats.json")).unwrap();
+    assert_eq!(fin["complete"], true);
+    assert_eq!(fin["counters"]["stats_snapshots"], 1);
+    assert_eq!(fin["counters"]["stopped_by_signal"], 1);
+    assert!(fin["frames_in"].as_u64().unwrap() >= snap["frames_in"].as_u64().unwrap());
+    assert!(
+        fin["frames_in"].as_u64().unwrap() < 1000,
+        "SIGINT did not stop the run"
+    );
+}
+
+#[test]
+fn loop_replays_the_drive_with_increasing_times() {
+    let tmp = tempfile::tempdir().unwrap();
+    let drive = tmp.path().join("drive");
+    tiny_drive(&drive, 5);
+    let out = tmp.path().join("run");
+    let o = bin()
+        .args(["run", "--loop", "3", "--input"])
+        .arg(&drive)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let stats = read_stats(&out.join("stats.json")).unwrap();
+    assert_eq!(stats["frames_in"], 15);
+    assert_eq!(stats["frames_out"], 15);
+    let lines: Vec<serde_json::Value> = std::fs::read_to_string(out.join("overlays.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 15);
+    let key = |l: &serde_json::Value| (l["frame"].as_u64().unwrap(), l["t_ns"].as_i64().unwrap());
+    assert!(lines
+        .windows(2)
+        .all(|w| key(&w[1]) > key(&w[0]) && w[1]["t_ns"].as_i64() > w[0]["t_ns"].as_i64()));
+    // Loop 1 starts one frame period after loop 0's last frame.
+    assert_eq!(key(&lines[5]), (5, 1_000_000_000 + 5 * 33_333_333));
+    assert_eq!(
+        stats["rss_mb_by_frame"]["15"].as_f64().map(|v| v > 0.0),
+        Some(true)
+    );
+}

@@ -6,7 +6,9 @@
 //! images are decoded lazily, one at a time. The writer writes `meta.toml` last, so a folder
 //! that a crashed writer left behind is refused by the reader rather than read half-complete.
 
-use super::{Frame, FrameSource, SourceEvent};
+pub use super::replay_source::ReplaySource;
+#[cfg(test)]
+use super::{FrameSource, SourceEvent};
 use crate::config::toml_error_line;
 use crate::geometry::pose::{pose_from_xyz_qxyzw, pose_to_xyz_qxyzw};
 use crate::geometry::{Camera, CameraParams, Pose, Trajectory};
@@ -473,7 +475,8 @@ fn imread(p: &Path, flags: i32) -> Result<Mat, ReplayError> {
     Ok(img)
 }
 
-fn check_size(p: &Path, img: &Mat, w: u32, h: u32) -> Result<(), ReplayError> {
+/// Checks an image's size against `meta.toml`'s; the error names the file.
+pub(super) fn check_size(p: &Path, img: &Mat, w: u32, h: u32) -> Result<(), ReplayError> {
     if img.cols() != w as i32 || img.rows() != h as i32 {
         return Err(ReplayError::new(
             p,
@@ -611,59 +614,6 @@ impl ReplayWriter {
         std::fs::write(&tmp, text).map_err(|e| io_err(&tmp, e))?;
         std::fs::rename(&tmp, &p).map_err(|e| io_err(&p, e))?;
         Ok(self.dir)
-    }
-}
-
-/// The replay [`FrameSource`]: frames of a [`ReplaySequence`] in order. A frame file that
-/// does not decode is reported as [`SourceEvent::Skipped`] and the replay goes on.
-pub struct ReplaySource {
-    seq: ReplaySequence,
-    next: usize,
-}
-
-impl ReplaySource {
-    /// A source over an opened sequence.
-    pub fn new(seq: ReplaySequence) -> Self {
-        ReplaySource { seq, next: 0 }
-    }
-
-    /// The sequence.
-    pub fn sequence(&self) -> &ReplaySequence {
-        &self.seq
-    }
-}
-
-impl FrameSource for ReplaySource {
-    fn name(&self) -> String {
-        format!("replay:{}", self.seq.dir.display())
-    }
-    fn camera(&self) -> &Camera {
-        &self.seq.camera
-    }
-    fn fps(&self) -> f64 {
-        self.seq.meta.fps
-    }
-    fn len_hint(&self) -> Option<usize> {
-        Some(self.seq.len())
-    }
-    fn next_event(&mut self) -> anyhow::Result<SourceEvent> {
-        if self.next >= self.seq.len() {
-            return Ok(SourceEvent::End);
-        }
-        let i = self.next;
-        self.next += 1;
-        let entry = self.seq.frames[i];
-        match self.seq.load_image(i) {
-            Ok(image) => Ok(SourceEvent::Frame(Frame {
-                index: entry.index,
-                t_ns: entry.t_ns,
-                image,
-            })),
-            Err(e) => Ok(SourceEvent::Skipped {
-                index: Some(entry.index),
-                reason: e.to_string(),
-            }),
-        }
     }
 }
 

@@ -79,6 +79,18 @@ impl ContextEncoder {
         })
     }
 
+    /// Sets Alg. 1's detection interval K (frames, ≥ 1) from the next frame on; `false` when
+    /// there are no Alg. 1 backends. The runtime's `lengthen_k` degrade rung uses it.
+    pub fn set_interval_k(&mut self, k: u32) -> bool {
+        match &mut self.dynamic {
+            Some((_, policy)) => {
+                policy.set_interval_k(k);
+                true
+            }
+            None => false,
+        }
+    }
+
     /// The depth backend's name.
     pub fn depth_name(&self) -> &str {
         self.depth.name()

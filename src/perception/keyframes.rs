@@ -90,6 +90,11 @@ impl KeyframePolicy {
         })
     }
 
+    /// Sets the detection interval K (frames; 0 is taken as 1) from the next frame on.
+    pub fn set_interval_k(&mut self, k: u32) {
+        self.opts.interval_k = k.max(1);
+    }
+
     /// The tracked object masks.
     pub fn objects(&self) -> &[ObjectMask] {
         &self.objects

@@ -14,26 +14,12 @@ use crate::slam::TrackingState;
 use crate::vehicle::{VehicleFeed, VehicleReader, VehicleThread};
 use crate::Context;
 use anyhow::Context as _;
-use opencv::imgproc;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 /// A named group of stages (one thread).
 pub type Group = (&'static str, Vec<Box<dyn Stage>>);
-
-/// Makes the grey image once per frame (shared by features and trackers).
-pub struct GrayStage;
-
-impl Stage for GrayStage {
-    fn name(&self) -> &'static str {
-        "gray"
-    }
-    fn process(&mut self, p: &mut Packet, _stats: &mut RunStats) -> anyhow::Result<StageOutcome> {
-        imgproc::cvt_color_def(&p.frame.image, &mut p.gray, imgproc::COLOR_BGR2GRAY)?;
-        Ok(StageOutcome::Continue)
-    }
-}
 
 /// Collects each branch's poses and states; writes `intra.tum` / `extra.tum` at the end and
 /// counts frames per state in stats.json `branches`.
@@ -259,19 +245,23 @@ pub fn build_stages(
 ) -> anyhow::Result<Vec<Group>> {
     // X(t) first, so every later stage (the world branch's metric scale and self-check, the
     // recommender) sees the frame's vehicle state.
-    let mut perception: Vec<Box<dyn Stage>> = vec![
-        Box::new(VehicleStage::open(cfg, seq, config_dir)?),
-        Box::new(GrayStage),
-        Box::new(PerceptionStage::new(cfg, seq, ladder.clone())?),
-    ];
-    if cfg.output.save_labels {
-        perception.push(Box::new(LabelsStage::new(out)?));
+    // The grey image I(t) is made on the source thread (pipeline), once per frame.
+    let whole_frame = cfg.slam.whole_frame;
+    let mut perception: Vec<Box<dyn Stage>> =
+        vec![Box::new(VehicleStage::open(cfg, seq, config_dir)?)];
+    if !whole_frame {
+        perception.push(Box::new(PerceptionStage::new(cfg, seq, ladder.clone())?));
+        if cfg.output.save_labels {
+            perception.push(Box::new(LabelsStage::new(out)?));
+        }
     }
-    let mut tracking: Vec<Box<dyn Stage>> = vec![
-        Box::new(FeaturesStage::new(cfg, ladder.clone())?),
-        Box::new(SlamStage::new(cfg, Context::Intra, &info.camera)?),
-        Box::new(SlamStage::new(cfg, Context::Extra, &info.camera)?),
-    ];
+    let mut tracking: Vec<Box<dyn Stage>> =
+        vec![Box::new(FeaturesStage::new(cfg, ladder.clone())?)];
+    if !whole_frame {
+        // Whole-frame mode (`[slam] whole_frame`): the intra branch is off.
+        tracking.push(Box::new(SlamStage::new(cfg, Context::Intra, &info.camera)?));
+    }
+    tracking.push(Box::new(SlamStage::new(cfg, Context::Extra, &info.camera)?));
     if cfg.debug.inject_delay_ms > 0.0 {
         tracking.push(Box::new(DelayStage {
             delay: std::time::Duration::from_secs_f64(cfg.debug.inject_delay_ms / 1000.0),

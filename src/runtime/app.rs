@@ -1,8 +1,9 @@
 //! `seer-var run`: builds the pipeline from the configuration and writes the run outputs of
 //! DESIGN.md §3.2.
 //!
-//! Output completeness: `stats.json` is written last (atomically). A run folder without
-//! `stats.json` is an interrupted run, never a complete-looking one.
+//! Output completeness: `stats.json` is written last (atomically), with `"complete": true`.
+//! A run folder without it is an interrupted run, never a complete-looking one; SIGUSR1
+//! writes a snapshot of the run so far in its place (atomically, `"complete": false`).
 
 use super::adapters;
 use super::degrade::DegradeLadder;
@@ -40,6 +41,9 @@ pub struct RunArgs {
     /// Stop after N frames.
     #[arg(long)]
     pub max_frames: Option<usize>,
+    /// Play a replay drive N times in a row (overrides `[input] loop`).
+    #[arg(long = "loop", value_name = "N")]
+    pub loops: Option<usize>,
 }
 
 /// The embedded default configuration (`configs/demo.toml`).
@@ -65,6 +69,10 @@ pub fn resolve_config(args: &RunArgs) -> anyhow::Result<Config> {
     }
     if let Some(n) = args.max_frames {
         cfg.runtime.max_frames = n;
+    }
+    if let Some(n) = args.loops {
+        anyhow::ensure!(n >= 1, "--loop {n}: expected at least 1");
+        cfg.input.loops = n;
     }
     Ok(cfg)
 }
@@ -110,6 +118,18 @@ pub fn run(
     progress: bool,
     stop: Arc<AtomicBool>,
 ) -> anyhow::Result<RunStats> {
+    run_with_snapshots(cfg, config_dir, progress, stop, None)
+}
+
+/// As [`run`]; while it runs, raising `snapshot` (the SIGUSR1 handler does) writes a
+/// `stats.json` of the run so far (atomically, `"complete": false`) without stopping it.
+pub fn run_with_snapshots(
+    cfg: &Config,
+    config_dir: Option<&Path>,
+    progress: bool,
+    stop: Arc<AtomicBool>,
+    snapshot: Option<Arc<AtomicBool>>,
+) -> anyhow::Result<RunStats> {
     let spec = cfg
         .input
         .source
@@ -129,8 +149,23 @@ pub fn run(
     cfg.models.check_files()?;
     prepare_out_dir(&out)?;
     let source: Box<dyn FrameSource> = match &seq {
-        Some(s) => Box::new(ReplaySource::new(s.clone())),
-        None => crate::capture::open_source(&spec)?,
+        Some(s) => {
+            // Everything a replay frame needs is read and decoded on the source thread.
+            let (depth, labels) = super::vision_stages::replay_aux_wanted(cfg, seq.as_ref());
+            Box::new(
+                ReplaySource::new(s.clone())
+                    .with_aux(depth, labels)
+                    .with_loops(cfg.input.loops),
+            )
+        }
+        None => {
+            anyhow::ensure!(
+                cfg.input.loops == 1,
+                "[input] loop = {} needs a replay drive as input, not {spec:?}",
+                cfg.input.loops
+            );
+            crate::capture::open_source(&spec)?
+        }
     };
     let fps = source.fps();
     let budget_ms = if cfg.runtime.budget_ms > 0.0 {
@@ -155,6 +190,10 @@ pub fn run(
             cfg.runtime.deadline_ms,
             cfg.runtime.mode == Mode::Realtime,
         )),
+        snapshot: snapshot.map(|request| super::pipeline::SnapshotOptions {
+            request,
+            path: out.join("stats.json"),
+        }),
     };
     let ladder = opts.ladder.clone();
     let mut pipeline = Pipeline::new(source, opts);
@@ -176,8 +215,11 @@ pub fn run_cli(args: &RunArgs) -> anyhow::Result<()> {
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(sig, stop.clone()).context("cannot install signal handler")?;
     }
+    let snapshot = Arc::new(AtomicBool::new(false));
+    signal_hook::flag::register(signal_hook::consts::SIGUSR1, snapshot.clone())
+        .context("cannot install the SIGUSR1 (stats snapshot) handler")?;
     let config_dir = args.config.as_deref().and_then(Path::parent);
-    let stats = run(&cfg, config_dir, args.progress, stop)?;
+    let stats = run_with_snapshots(&cfg, config_dir, args.progress, stop, Some(snapshot))?;
     let j = stats.to_json();
     tracing::info!(
         frames_in = stats.frames_in,

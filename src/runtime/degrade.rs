@@ -2,8 +2,11 @@
 //! runtime sheds optional work in a declared order, and climbs back when load falls.
 //!
 //! Rungs, in order (each includes the ones before):
-//! 1. `reuse_depth` — the depth stage reuses the last depth map instead of computing one;
-//! 2. `lengthen_k` — Alg. 1's detection interval K is doubled;
+//! 1. `reuse_depth` — the depth stage reuses the last depth map instead of computing one
+//!    (replay: the source does not decode it; a model is not run); Alg. 1 and Alg. 2 still
+//!    run, so B(t) stays fresh (counter `reuse_depth_frames`);
+//! 2. `lengthen_k` — Alg. 1's detection interval K is doubled, and restored when the ladder
+//!    steps below this rung (counters `lengthen_k_frames`, `_engaged`, `_restored`);
 //! 3. `lower_features` — each context's feature budget is halved;
 //! 4. `skip_nonsafety_overlays` — only safety overlays (low-fuel warning, dashboard) are drawn;
 //! 5. `drop_frames` — the source drops every other frame.
@@ -98,6 +101,14 @@ impl DegradeLadder {
     /// Whether `r`'s action is in force now.
     pub fn at_least(&self, r: Rung) -> bool {
         self.rung() >= r
+    }
+
+    /// Puts the ladder on rung `r` (tests; an operator override). The controller goes on
+    /// from there with the next observed frame.
+    pub fn set_rung(&self, r: Rung) {
+        self.rung.store(r as u8, Ordering::Relaxed);
+        self.late.store(0, Ordering::Relaxed);
+        self.relaxed.store(0, Ordering::Relaxed);
     }
 
     /// The deadline in ms.

@@ -9,6 +9,7 @@ pub mod notify;
 pub mod overlay_stage;
 pub mod packet;
 pub mod pipeline;
+pub mod prefetched;
 pub mod queue;
 pub mod stage;
 pub mod stats;

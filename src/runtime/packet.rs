@@ -4,7 +4,7 @@
 //! from the sink (no per-frame allocation after warm-up: the pool holds as many packets as
 //! the queues can hold in flight).
 
-use crate::capture::Frame;
+use crate::capture::{Frame, FrameAux};
 use crate::features::Features;
 use crate::perception::context::Split;
 use crate::perception::depth::DepthMap;
@@ -21,7 +21,10 @@ pub struct Packet {
     pub frame: Frame,
     /// When the frame entered the runtime (for frame-in → sink latency).
     pub t_in: Instant,
-    /// Grey version of the frame (`CV_8UC1`), made once and shared by the stages.
+    /// Replay companion data (depth in mm, gt labels), decoded on the source thread.
+    pub aux: FrameAux,
+    /// Grey version of the frame (`CV_8UC1`), made once on the source thread and shared by
+    /// the stages.
     pub gray: Mat,
     /// Depth D(t), when a depth backend gave one.
     pub depth: Option<DepthMap>,
@@ -40,12 +43,17 @@ pub struct Packet {
 }
 
 impl Packet {
-    /// A fresh packet around a frame.
-    pub fn new(seq: u64, frame: Frame) -> Packet {
+    /// A fresh packet with empty buffers (the source fills them).
+    pub fn empty() -> Packet {
         Packet {
-            seq,
-            frame,
+            seq: 0,
+            frame: Frame {
+                index: 0,
+                t_ns: 0,
+                image: Mat::default(),
+            },
             t_in: Instant::now(),
+            aux: FrameAux::default(),
             gray: Mat::default(),
             depth: None,
             dynamic: Mat::default(),
@@ -57,10 +65,10 @@ impl Packet {
         }
     }
 
-    /// Reuses a packet for a new frame, keeping its buffers' capacity.
-    pub fn reset(&mut self, seq: u64, frame: Frame) {
+    /// Readies a packet whose frame the source has just filled for its trip through the
+    /// stages, keeping every buffer's capacity.
+    pub fn reset(&mut self, seq: u64) {
         self.seq = seq;
-        self.frame = frame;
         self.t_in = Instant::now();
         for f in &mut self.features {
             f.clear();

@@ -17,12 +17,15 @@ use super::notify::Notifier;
 use super::packet::Packet;
 use super::queue::{queue, QueueCounters, QueueRx, QueueTx, SendOutcome};
 use super::stage::{Stage, StageOutcome};
-use super::stats::{peak_rss_mb, RunStats, StageStats};
-use crate::capture::{FrameSource, SourceEvent};
+use super::stats::{bump, peak_rss_mb, rss_mb, RunStats, StageStats};
+use crate::capture::{FillOutcome, FrameSource};
 use crate::config::{Mode, Overflow};
 use anyhow::Context as _;
 use crossbeam::channel;
-use std::sync::atomic::{AtomicBool, Ordering};
+use opencv::imgproc;
+use opencv::prelude::*;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -30,6 +33,20 @@ use std::time::{Duration, Instant};
 const POLL: Duration = Duration::from_millis(50);
 /// How many stage errors are logged in full before only counting them.
 const LOGGED_ERRORS: u64 = 5;
+/// Pool slots per queue beyond its capacity (the packet in work on each side, a spare).
+const POOL_SLACK: usize = 3;
+/// Resident memory is sampled into stats.json `rss_mb_by_frame` every this many frames read
+/// (RSS flatness over long runs; one `/proc` read per sample).
+const RSS_SAMPLE_FRAMES: u64 = 1000;
+
+/// `stats.json` snapshots taken on request (SIGUSR1) while the run goes on.
+#[derive(Clone, Debug)]
+pub struct SnapshotOptions {
+    /// Raised (by the SIGUSR1 handler) to ask for a snapshot; lowered when it is taken.
+    pub request: Arc<AtomicBool>,
+    /// Where each snapshot is written, atomically (the run's `stats.json`).
+    pub path: PathBuf,
+}
 
 /// Scheduling options.
 #[derive(Clone, Debug)]
@@ -50,6 +67,8 @@ pub struct PipelineOptions {
     pub progress: bool,
     /// The degrade ladder, shared with the stages that shed work.
     pub ladder: Arc<DegradeLadder>,
+    /// Snapshots of `stats.json` on request (none: only the final one).
+    pub snapshot: Option<SnapshotOptions>,
 }
 
 /// A pipeline: a source and groups of stages, each group on its own thread.
@@ -63,6 +82,88 @@ struct GroupIo {
     rx: QueueRx<Box<Packet>>,
     next: Option<QueueTx<Box<Packet>>>,
     pool: channel::Sender<Box<Packet>>,
+    /// Snapshot generation to answer, and where to send this thread's statistics.
+    snap: Option<(Arc<AtomicU64>, SnapSender)>,
+}
+
+/// Where a group thread sends (snapshot generation, its statistics so far).
+type SnapSender = channel::Sender<(u64, RunStats)>;
+
+/// What turns merged thread statistics into the run's: queue counters, wall time, memory.
+struct Finisher {
+    counters: Vec<Arc<QueueCounters>>,
+    group_stages: Vec<Vec<&'static str>>,
+    started: Instant,
+}
+
+impl Finisher {
+    fn finish(&self, stats: &mut RunStats) {
+        for (i, c) in self.counters.iter().enumerate() {
+            let dropped = c.dropped.load(Ordering::Relaxed);
+            // Each stage reports the depth of its group's input queue.
+            for name in &self.group_stages[i] {
+                if let Some(st) = stats.stages.get_mut(*name) {
+                    st.queue_max = c.depth_max.load(Ordering::Relaxed);
+                }
+            }
+            stats.frames_dropped += dropped;
+            stats.count(&format!("queue{i}_dropped"), dropped);
+            stats.count(
+                &format!("queue{i}_depth_max"),
+                c.depth_max.load(Ordering::Relaxed) as u64,
+            );
+            stats.count(
+                &format!("queue{i}_wait_us_max"),
+                c.wait_us_max.load(Ordering::Relaxed),
+            );
+        }
+        stats.wall_s = self.started.elapsed().as_secs_f64();
+        stats.peak_rss_mb = peak_rss_mb();
+    }
+}
+
+/// The source thread's side of snapshots: asks every group thread for its statistics and
+/// writes the merged document once all have answered.
+struct Snapshots {
+    opts: SnapshotOptions,
+    gen: Arc<AtomicU64>,
+    rx: channel::Receiver<(u64, RunStats)>,
+    groups: usize,
+    got: Vec<RunStats>,
+    /// The generation last written.
+    written: u64,
+}
+
+impl Snapshots {
+    /// Starts a snapshot when one is requested; writes it when every group has answered.
+    fn poll(&mut self, own: &mut RunStats, fin: &Finisher) -> anyhow::Result<()> {
+        if self.opts.request.swap(false, Ordering::AcqRel) {
+            self.gen.fetch_add(1, Ordering::AcqRel);
+            self.got.clear();
+        }
+        let cur = self.gen.load(Ordering::Acquire);
+        while let Ok((g, s)) = self.rx.try_recv() {
+            if g == cur {
+                self.got.push(s);
+            }
+        }
+        if cur == self.written || self.got.len() < self.groups {
+            return Ok(());
+        }
+        self.written = cur;
+        own.count("stats_snapshots", 1);
+        let mut snap = own.clone();
+        for s in self.got.drain(..) {
+            merge(&mut snap, s);
+        }
+        fin.finish(&mut snap);
+        let mut j = snap.to_json();
+        // A snapshot of a run still going on; the final stats.json says `true`.
+        j["complete"] = serde_json::Value::Bool(false);
+        super::app::write_atomic(&self.opts.path, &serde_json::to_vec_pretty(&j)?)?;
+        tracing::info!(path = %self.opts.path.display(), "stats snapshot written");
+        Ok(())
+    }
 }
 
 impl Pipeline {
@@ -93,7 +194,12 @@ impl Pipeline {
             Mode::Lockstep => Overflow::Block,
             Mode::Realtime => opts.overflow,
         };
-        let (pool_tx, pool_rx) = channel::unbounded::<Box<Packet>>();
+        // Bounded (an array: no allocation per message, unlike an unbounded list channel),
+        // with room for every packet that can exist: one queued or in work per slot of
+        // each queue and thread, plus slack. Returns use `try_send`: a packet that finds the
+        // pool full is freed, never waited on.
+        let pool_cap = (opts.queue_capacity + POOL_SLACK) * (groups.len() + 1);
+        let (pool_tx, pool_rx) = channel::bounded::<Box<Packet>>(pool_cap);
         // Queue i feeds group i.
         let mut txs = Vec::new();
         let mut rxs = Vec::new();
@@ -113,12 +219,25 @@ impl Pipeline {
             .iter()
             .map(|(_, st)| st.iter().map(|s| s.name()).collect())
             .collect();
+        let (snap_tx, snap_rx) = channel::unbounded::<(u64, RunStats)>();
+        let snap_gen = Arc::new(AtomicU64::new(0));
+        let mut snapshots = opts.snapshot.clone().map(|o| Snapshots {
+            opts: o,
+            gen: snap_gen.clone(),
+            rx: snap_rx,
+            groups: groups.len(),
+            got: Vec::new(),
+            written: 0,
+        });
         let mut handles = Vec::new();
         for (((name, stages), rx), next) in groups.into_iter().zip(rxs).zip(nexts) {
             let io = GroupIo {
                 rx,
                 next,
                 pool: pool_tx.clone(),
+                snap: snapshots
+                    .is_some()
+                    .then(|| (snap_gen.clone(), snap_tx.clone())),
             };
             let ladder = opts.ladder.clone();
             let h = std::thread::Builder::new()
@@ -127,10 +246,23 @@ impl Pipeline {
                 .with_context(|| format!("cannot start thread {name}"))?;
             handles.push((name, h));
         }
-        drop(pool_tx);
+        drop(snap_tx);
+        let fin = Finisher {
+            counters,
+            group_stages,
+            started,
+        };
 
         let mut stats = RunStats::default();
-        let src_res = run_source(source.as_mut(), first_tx, &pool_rx, &opts, &mut stats);
+        let src_res = run_source(
+            source.as_mut(),
+            first_tx,
+            (&pool_rx, &pool_tx),
+            &opts,
+            &mut stats,
+            snapshots.as_mut().map(|s| (s, &fin)),
+        );
+        drop(pool_tx);
 
         for (name, h) in handles {
             match h.join() {
@@ -140,37 +272,24 @@ impl Pipeline {
             }
         }
         src_res?;
-        for (i, c) in counters.iter().enumerate() {
-            let dropped = c.dropped.load(Ordering::Relaxed);
-            // Each stage reports the depth of its group's input queue.
-            for name in &group_stages[i] {
-                if let Some(st) = stats.stages.get_mut(*name) {
-                    st.queue_max = c.depth_max.load(Ordering::Relaxed);
-                }
-            }
-            stats.frames_dropped += dropped;
-            stats.count(&format!("queue{i}_dropped"), dropped);
-            stats.count(
-                &format!("queue{i}_depth_max"),
-                c.depth_max.load(Ordering::Relaxed) as u64,
-            );
-            stats.count(
-                &format!("queue{i}_wait_us_max"),
-                c.wait_us_max.load(Ordering::Relaxed),
-            );
-        }
-        stats.wall_s = started.elapsed().as_secs_f64();
-        stats.peak_rss_mb = peak_rss_mb();
+        stats.rss_mb_by_frame.insert(stats.frames_in, rss_mb());
+        fin.finish(&mut stats);
         Ok(stats)
     }
 }
 
+/// The source thread: fills pooled packets (frame, replay aux data, grey image), paces them
+/// in real-time mode and feeds the first queue.
 fn run_source(
     source: &mut dyn FrameSource,
     tx: QueueTx<Box<Packet>>,
-    pool: &channel::Receiver<Box<Packet>>,
+    (pool, pool_back): (
+        &channel::Receiver<Box<Packet>>,
+        &channel::Sender<Box<Packet>>,
+    ),
     opts: &PipelineOptions,
     stats: &mut RunStats,
+    mut snapshots: Option<(&mut Snapshots, &Finisher)>,
 ) -> anyhow::Result<()> {
     let bar = (opts.progress).then(|| {
         let b = indicatif::ProgressBar::new(source.len_hint().unwrap_or(0) as u64);
@@ -182,13 +301,27 @@ fn run_source(
         );
         b
     });
+    // The source's own costs: reading + decoding (`source`), the grey image (`gray`).
+    stats
+        .stages
+        .insert("source".into(), StageStats::new(opts.budget_ms));
+    stats
+        .stages
+        .insert("gray".into(), StageStats::new(opts.budget_ms));
     let wall0 = Instant::now();
     let mut notifier = Notifier::from_env();
     notifier.send("READY=1");
     let mut t0_ns: Option<i64> = None;
     let mut seq = 0u64;
+    // A packet taken from the pool but not sent (skipped or dropped frame), used next.
+    let mut spare: Option<Box<Packet>> = None;
     let res = loop {
         notifier.ping();
+        if let Some((s, fin)) = snapshots.as_mut() {
+            if let Err(e) = s.poll(stats, fin) {
+                tracing::warn!("stats snapshot not written: {e:#}");
+            }
+        }
         if opts.stop.load(Ordering::Relaxed) {
             stats.count("stopped_by_signal", 1);
             break Ok(());
@@ -196,50 +329,61 @@ fn run_source(
         if opts.max_frames > 0 && seq as usize >= opts.max_frames {
             break Ok(());
         }
-        let ev = match source.next_event() {
-            Ok(ev) => ev,
+        let mut p = match spare.take().map_or_else(|| pool.try_recv().ok(), Some) {
+            Some(p) => p,
+            None => Box::new(Packet::empty()),
+        };
+        // On the `reuse_depth` rung the last depth map stands in: the source need not decode one.
+        p.aux.skip_depth = opts.ladder.at_least(Rung::ReuseDepth);
+        let t = Instant::now();
+        let outcome = match source.next_into(&mut p.frame, &mut p.aux) {
+            Ok(o) => o,
             Err(e) => break Err(e.context(format!("source {}", source.name()))),
         };
-        let frame = match ev {
-            SourceEvent::End => break Ok(()),
-            SourceEvent::Skipped { index, reason } => {
+        match outcome {
+            FillOutcome::End => break Ok(()),
+            FillOutcome::Skipped { index, reason } => {
                 stats.frames_dropped += 1;
                 stats.count("frames_unreadable", 1);
                 tracing::warn!(?index, "frame skipped: {reason}");
+                spare = Some(p);
                 continue;
             }
-            SourceEvent::Frame(f) => f,
-        };
+            FillOutcome::Frame => {}
+        }
+        record(stats, "source", t.elapsed());
         if opts.mode == Mode::Realtime {
             // Pace at the recorded times: frame k is released at t_k − t_0 after start.
-            let t0 = *t0_ns.get_or_insert(frame.t_ns);
-            let due = Duration::from_nanos((frame.t_ns - t0).max(0) as u64);
+            let t0 = *t0_ns.get_or_insert(p.frame.t_ns);
+            let due = Duration::from_nanos((p.frame.t_ns - t0).max(0) as u64);
             if let Some(wait) = due.checked_sub(wall0.elapsed()) {
                 std::thread::sleep(wait);
             }
         }
         stats.frames_in += 1;
+        if stats.frames_in.is_multiple_of(RSS_SAMPLE_FRAMES) {
+            stats.rss_mb_by_frame.insert(stats.frames_in, rss_mb());
+        }
         if opts.ladder.at_least(Rung::DropFrames) && seq % 2 == 1 {
             // Top rung: every other frame is dropped at the source (counted).
             stats.frames_dropped += 1;
-            *stats
-                .degrade
-                .entry(Rung::DropFrames.action().to_string())
-                .or_default() += 1;
+            bump(&mut stats.degrade, Rung::DropFrames.action(), 1);
             seq += 1;
+            spare = Some(p);
             continue;
         }
-        let packet = match pool.try_recv() {
-            Ok(mut p) => {
-                p.reset(seq, frame);
-                p
-            }
-            Err(_) => Box::new(Packet::new(seq, frame)),
-        };
+        let t = Instant::now();
+        if let Err(e) = to_gray(&p.frame.image, &mut p.gray) {
+            break Err(anyhow::Error::from(e).context("grey image"));
+        }
+        record(stats, "gray", t.elapsed());
+        p.reset(seq);
         seq += 1;
-        match tx.send(packet) {
+        match tx.send(p) {
             SendOutcome::Queued => {}
-            SendOutcome::DroppedOldest(_) | SendOutcome::DroppedNewest(_) => {}
+            SendOutcome::DroppedOldest(old) | SendOutcome::DroppedNewest(old) => {
+                let _ = pool_back.try_send(old);
+            }
             SendOutcome::Disconnected(_) => {
                 break Err(anyhow::anyhow!("first stage thread ended early"))
             }
@@ -255,6 +399,21 @@ fn run_source(
     res
 }
 
+/// I(t) in grey, once per frame (shared by Alg. 1's tracker, features and trackers).
+fn to_gray(image: &opencv::core::Mat, gray: &mut opencv::core::Mat) -> opencv::Result<()> {
+    if image.channels() == 1 {
+        image.copy_to(gray)
+    } else {
+        imgproc::cvt_color_def(image, gray, imgproc::COLOR_BGR2GRAY)
+    }
+}
+
+fn record(stats: &mut RunStats, stage: &str, dt: Duration) {
+    if let Some(st) = stats.stages.get_mut(stage) {
+        st.record(dt);
+    }
+}
+
 fn run_group(
     mut stages: Vec<Box<dyn Stage>>,
     io: GroupIo,
@@ -268,7 +427,15 @@ fn run_group(
             .insert(s.name().to_string(), StageStats::new(budget_ms));
     }
     let last = io.next.is_none();
+    let mut snap_seen = 0u64;
     loop {
+        if let Some((gen, tx)) = &io.snap {
+            let g = gen.load(Ordering::Acquire);
+            if g != snap_seen {
+                snap_seen = g;
+                let _ = tx.send((g, stats.clone()));
+            }
+        }
         let mut p = match io.rx.recv_timeout(POLL) {
             Ok(p) => p,
             Err(true) => break,
@@ -309,7 +476,7 @@ fn run_group(
             }
         }
         if !keep {
-            let _ = io.pool.send(p);
+            let _ = io.pool.try_send(p);
             continue;
         }
         if last {
@@ -325,15 +492,15 @@ fn run_group(
                 Rung::SkipNonSafetyOverlays,
             ] {
                 if rung >= r {
-                    *stats.degrade.entry(r.action().to_string()).or_default() += 1;
+                    bump(&mut stats.degrade, r.action(), 1);
                 }
             }
-            let _ = io.pool.send(p);
+            let _ = io.pool.try_send(p);
         } else if let Some(next) = &io.next {
             match next.send(p) {
                 SendOutcome::Queued => {}
                 SendOutcome::DroppedOldest(old) | SendOutcome::DroppedNewest(old) => {
-                    let _ = io.pool.send(old);
+                    let _ = io.pool.try_send(old);
                 }
                 SendOutcome::Disconnected(_) => anyhow::bail!("next stage thread ended early"),
             }
@@ -370,4 +537,5 @@ fn merge(into: &mut RunStats, from: RunStats) {
     for (k, v) in from.counters {
         *into.counters.entry(k).or_default() += v;
     }
+    into.rss_mb_by_frame.extend(from.rss_mb_by_frame);
 }

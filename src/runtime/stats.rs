@@ -200,12 +200,15 @@ pub struct RunStats {
     pub split_source: BTreeMap<String, u64>,
     /// Other counters (skipped frames, rejected overlays, policy fallbacks...).
     pub counters: BTreeMap<String, u64>,
+    /// Resident memory (VmRSS, MB) sampled every 1000 frames read and at the end, by frames
+    /// read so far: flat over a long run means no leak.
+    pub rss_mb_by_frame: BTreeMap<u64, f64>,
 }
 
 impl RunStats {
-    /// Adds to a named counter.
+    /// Adds to a named counter (allocates only the first time a name is seen).
     pub fn count(&mut self, name: &str, n: u64) {
-        *self.counters.entry(name.to_string()).or_default() += n;
+        bump(&mut self.counters, name, n);
     }
 
     /// The `stats.json` document.
@@ -238,7 +241,22 @@ impl RunStats {
             "degrade": self.degrade,
             "split_source": self.split_source,
             "counters": self.counters,
+            "rss_mb_by_frame": self.rss_mb_by_frame.iter()
+                .map(|(k, v)| (k.to_string(), serde_json::json!(round3(*v))))
+                .collect::<serde_json::Map<String, serde_json::Value>>(),
+            "complete": true,
         })
+    }
+}
+
+/// Adds `n` to `map[key]`, allocating the key only when it is new (no per-frame allocation
+/// for counters bumped every frame).
+pub fn bump(map: &mut BTreeMap<String, u64>, key: &str, n: u64) {
+    match map.get_mut(key) {
+        Some(v) => *v += n,
+        None => {
+            map.insert(key.to_string(), n);
+        }
     }
 }
 

@@ -4,29 +4,75 @@
 
 use super::degrade::{DegradeLadder, Rung};
 use super::packet::Packet;
+use super::prefetched::{
+    PrefetchedDepth, PrefetchedDetector, PrefetchedSegmenter, ReusableDepth, SharedDepth,
+    SharedLabels,
+};
 use super::stage::{Stage, StageOutcome};
-use super::stats::RunStats;
+use super::stats::{bump, RunStats};
 use crate::capture::replay::ReplaySequence;
+use crate::capture::Frame;
 use crate::config::{Backend, Config};
 use crate::features::orb::{OrbExtractor, OrbOptions};
-use crate::perception::depth::{DepthEstimator, NoDepth, ReplayDepth};
-use crate::perception::detect::ReplayDetector;
+use crate::perception::depth::{DepthEstimator, NoDepth};
 use crate::perception::encoder::{ContextEncoder, DynamicBackends};
 use crate::perception::lk_tracker::{LkMaskTracker, LkOptions};
-use crate::perception::segment::ReplaySegmenter;
 use anyhow::Context as _;
-use opencv::core::Vector;
+use opencv::core::{Mat, Vector};
 use opencv::imgcodecs;
 use opencv::prelude::*;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
-/// Depth → B(t) → split, with the configured backends.
+/// How much Alg. 1's detection interval K grows on the ladder's `lengthen_k` rung.
+const LENGTHEN_K_FACTOR: u32 = 2;
+
+/// Depth → B(t) → split, with the configured backends. Replay depth and labels arrive
+/// decoded in the packet (source thread) and reach the backends through shared slots.
 pub struct PerceptionStage {
     enc: ContextEncoder,
     ladder: Arc<DegradeLadder>,
-    /// The last computed split and B(t), kept for the ladder's `reuse_depth` rung.
-    last: Option<(crate::perception::context::Split, opencv::core::Mat)>,
+    /// Set when depth comes from the replay drive (prefetched by the source).
+    depth_slot: Option<SharedDepth>,
+    /// Set when B(t) comes from the replay drive's labels (prefetched by the source).
+    label_slot: Option<SharedLabels>,
+    /// Raised while a depth model's last map is reused (`reuse_depth` rung).
+    reuse_model_depth: Arc<AtomicBool>,
+    /// Whether the backends need only I(t)'s grey image (no model): then the encoder is
+    /// given a frame holding the shared grey image, and Alg. 1's tracker converts nothing.
+    gray_only: bool,
+    gray_frame: Frame,
+    /// Alg. 1's configured K and whether it is lengthened now.
+    base_k: u32,
+    k_lengthened: bool,
+}
+
+/// The depth and Alg. 1 backends a configuration resolves to for an input.
+fn resolve_backends(cfg: &Config, seq: Option<&ReplaySequence>) -> (Backend, Backend) {
+    let has_depth = seq.is_some_and(|s| s.has_depth());
+    let has_labels = seq.is_some_and(|s| !s.is_empty() && s.labels_path(0).is_file());
+    let depth = match cfg.stages.depth {
+        Backend::Auto if has_depth => Backend::Replay,
+        Backend::Auto => Backend::None,
+        b => b,
+    };
+    let dynamic = match cfg.stages.dynamic {
+        Backend::Auto if has_labels => Backend::Replay,
+        Backend::Auto => Backend::None,
+        b => b,
+    };
+    (depth, dynamic)
+}
+
+/// Which replay companion data the source must decode per frame: (depth, labels).
+pub fn replay_aux_wanted(cfg: &Config, seq: Option<&ReplaySequence>) -> (bool, bool) {
+    if cfg.slam.whole_frame {
+        // No perception stage in whole-frame mode.
+        return (false, false);
+    }
+    let (d, l) = resolve_backends(cfg, seq);
+    (d == Backend::Replay, l == Backend::Replay)
 }
 
 impl PerceptionStage {
@@ -41,41 +87,49 @@ impl PerceptionStage {
                 format!("[stages] {what} = \"replay\" needs a replay drive as input")
             })
         };
-        let has_depth = seq.is_some_and(|s| s.has_depth());
-        let has_labels = seq.is_some_and(|s| !s.is_empty() && s.labels_path(0).is_file());
-        let depth_backend = match cfg.stages.depth {
-            Backend::Auto if has_depth => Backend::Replay,
-            Backend::Auto => {
-                tracing::info!(
-                    "no depth in the input: the split falls back to motion (stats: split_source)"
-                );
-                Backend::None
-            }
-            b => b,
-        };
-        let dynamic_backend = match cfg.stages.dynamic {
-            Backend::Auto if has_labels => Backend::Replay,
-            Backend::Auto => Backend::None,
-            b => b,
-        };
+        let (depth_backend, dynamic_backend) = resolve_backends(cfg, seq);
+        if depth_backend == Backend::None && cfg.stages.depth == Backend::Auto {
+            tracing::info!(
+                "no depth in the input: the split falls back to motion (stats: split_source)"
+            );
+        }
+        let reuse_model_depth = Arc::new(AtomicBool::new(false));
+        let mut depth_slot = None;
         let depth: Box<dyn DepthEstimator> = match depth_backend {
-            Backend::Replay => Box::new(ReplayDepth::new(need_seq("depth")?)?),
-            Backend::Onnx => Box::new(
-                crate::models::DepthAnythingV2::new(&cfg.models).context("[models] depth")?,
-            ),
+            Backend::Replay => {
+                let s = need_seq("depth")?;
+                anyhow::ensure!(
+                    s.has_depth(),
+                    "{}: depth backend \"replay\" needs a depth/ folder in the drive",
+                    s.dir.display()
+                );
+                let slot = SharedDepth::default();
+                depth_slot = Some(slot.clone());
+                Box::new(PrefetchedDepth::new(slot))
+            }
+            Backend::Onnx => Box::new(ReusableDepth::new(
+                Box::new(
+                    crate::models::DepthAnythingV2::new(&cfg.models).context("[models] depth")?,
+                ),
+                reuse_model_depth.clone(),
+            )),
             Backend::None | Backend::Auto => Box::new(NoDepth),
         };
+        let mut label_slot = None;
         let dynamic = match dynamic_backend {
             Backend::Replay => {
-                let s = need_seq("dynamic")?;
+                need_seq("dynamic")?;
+                let slot = SharedLabels::default();
+                label_slot = Some(slot.clone());
                 Some(DynamicBackends {
-                    detector: Box::new(ReplayDetector::new(s.clone())),
-                    segmenter: Box::new(ReplaySegmenter::new(s)),
+                    detector: Box::new(PrefetchedDetector::new(slot.clone())),
+                    segmenter: Box::new(PrefetchedSegmenter::new(slot)),
                     tracker: Box::new(LkMaskTracker::new(LkOptions::default())),
                 })
             }
-            Backend::Onnx => anyhow::bail!(
-                "[stages] dynamic = \"onnx\": Grounding DINO + SAM2 are built (src/models) but not yet wired into Alg. 1; use \"replay\" or \"none\""
+            Backend::Onnx => Some(
+                crate::models::dynamic_backends(&cfg.models)
+                    .context("[stages] dynamic = \"onnx\" (Grounding DINO + SAM2)")?,
             ),
             Backend::None | Backend::Auto => None,
         };
@@ -83,8 +137,63 @@ impl PerceptionStage {
         Ok(PerceptionStage {
             enc,
             ladder,
-            last: None,
+            depth_slot,
+            label_slot,
+            reuse_model_depth,
+            gray_only: depth_backend != Backend::Onnx && dynamic_backend != Backend::Onnx,
+            gray_frame: Frame {
+                index: 0,
+                t_ns: 0,
+                image: Mat::default(),
+            },
+            base_k: cfg.perception.dynamic.interval_k,
+            k_lengthened: false,
         })
+    }
+
+    /// The `lengthen_k` rung: K × [`LENGTHEN_K_FACTOR`] while in force, K again after.
+    fn apply_interval_k(&mut self, stats: &mut RunStats) {
+        let want = self.ladder.at_least(Rung::LengthenK);
+        if want != self.k_lengthened {
+            let k = if want {
+                self.base_k.saturating_mul(LENGTHEN_K_FACTOR)
+            } else {
+                self.base_k
+            };
+            if self.enc.set_interval_k(k) {
+                self.k_lengthened = want;
+                stats.count(
+                    if want {
+                        "lengthen_k_engaged"
+                    } else {
+                        "lengthen_k_restored"
+                    },
+                    1,
+                );
+            }
+        }
+        if self.k_lengthened {
+            stats.count("lengthen_k_frames", 1);
+        }
+    }
+
+    /// Hands the source's decoded depth to the depth slot; on the `reuse_depth` rung (or when
+    /// the source left depth out because of it) the last map stays.
+    fn take_depth(&mut self, p: &mut Packet, reuse: bool, stats: &mut RunStats) {
+        let Some(slot) = &self.depth_slot else {
+            self.reuse_model_depth.store(reuse, Ordering::Relaxed);
+            if reuse {
+                stats.count("reuse_depth_frames", 1);
+            }
+            return;
+        };
+        let mut d = slot.lock().unwrap_or_else(|e| e.into_inner());
+        if d.valid && (reuse || (p.aux.skip_depth && !p.aux.has_depth)) {
+            stats.count("reuse_depth_frames", 1);
+        } else {
+            std::mem::swap(&mut d.mm, &mut p.aux.depth_mm);
+            d.valid = p.aux.has_depth;
+        }
     }
 }
 
@@ -93,37 +202,35 @@ impl Stage for PerceptionStage {
         "perception"
     }
     fn process(&mut self, p: &mut Packet, stats: &mut RunStats) -> anyhow::Result<StageOutcome> {
+        let reuse = self.ladder.at_least(Rung::ReuseDepth);
+        self.apply_interval_k(stats);
+        self.take_depth(p, reuse, stats);
+        if let Some(slot) = &self.label_slot {
+            let mut l = slot.lock().unwrap_or_else(|e| e.into_inner());
+            l.put(&mut p.aux.labels_png, p.aux.has_labels, p.frame.index);
+        }
         let depth = p.depth.get_or_insert_with(Default::default);
         let split = p.split.get_or_insert_with(Default::default);
-        if self.ladder.at_least(Rung::ReuseDepth) {
-            if let Some((ls, ld)) = &self.last {
-                // Degraded: the previous frame's depth-guided split and B(t) stand in for
-                // this frame's (two mask copies instead of depth + Alg. 1 + Alg. 2).
-                ls.intra.copy_to(&mut split.intra)?;
-                ls.extra.copy_to(&mut split.extra)?;
-                split.k_min = ls.k_min;
-                split.source = ls.source;
-                ld.copy_to(&mut p.dynamic)?;
-                *stats
-                    .split_source
-                    .entry(format!("{}_reused", ls.source.name()))
-                    .or_default() += 1;
-                return Ok(StageOutcome::Continue);
-            }
-        }
-        let rep = self
-            .enc
-            .encode(&p.frame, &p.gray, depth, &mut p.dynamic, split)?;
-        let (ls, ld) = self.last.get_or_insert_with(Default::default);
-        split.intra.copy_to(&mut ls.intra)?;
-        split.extra.copy_to(&mut ls.extra)?;
-        ls.k_min = split.k_min;
-        ls.source = split.source;
-        p.dynamic.copy_to(ld)?;
-        *stats
-            .split_source
-            .entry(rep.source.name().to_string())
-            .or_default() += 1;
+        let rep = if self.gray_only {
+            // The encoder sees I(t) as its grey image (same pixels the colour conversion
+            // would give), lent from the packet for this call.
+            std::mem::swap(&mut self.gray_frame.image, &mut p.gray);
+            self.gray_frame.index = p.frame.index;
+            self.gray_frame.t_ns = p.frame.t_ns;
+            let r = self.enc.encode(
+                &self.gray_frame,
+                &self.gray_frame.image,
+                depth,
+                &mut p.dynamic,
+                split,
+            );
+            std::mem::swap(&mut self.gray_frame.image, &mut p.gray);
+            r?
+        } else {
+            self.enc
+                .encode(&p.frame, &p.gray, depth, &mut p.dynamic, split)?
+        };
+        bump(&mut stats.split_source, rep.source.name(), 1);
         if let Some(d) = rep.dynamic {
             if d.detected {
                 stats.count("alg1_detections", 1);
@@ -137,11 +244,14 @@ impl Stage for PerceptionStage {
 }
 
 /// Masked ORB for both contexts in one pass (paper eq. 1), budgets halved on the ladder's
-/// `lower_features` rung.
+/// `lower_features` rung. In whole-frame mode (`[slam] whole_frame`) the extra context's
+/// mask is the whole frame and the intra context gets no features.
 pub struct FeaturesStage {
     orb: OrbExtractor,
     budgets: [usize; 2],
     ladder: Arc<DegradeLadder>,
+    /// Whole-frame mode: an all-255 mask at frame size, made on the first frame.
+    whole: Option<Mat>,
 }
 
 impl FeaturesStage {
@@ -159,8 +269,13 @@ impl FeaturesStage {
             .map_err(|e| anyhow::anyhow!("[features]: {e}"))?;
         Ok(FeaturesStage {
             orb: OrbExtractor::new(&opts)?,
-            budgets: [f.intra_budget, f.extra_budget],
+            budgets: if cfg.slam.whole_frame {
+                [0, f.extra_budget]
+            } else {
+                [f.intra_budget, f.extra_budget]
+            },
             ladder,
+            whole: cfg.slam.whole_frame.then(Mat::default),
         })
     }
 }
@@ -170,13 +285,28 @@ impl Stage for FeaturesStage {
         "features"
     }
     fn process(&mut self, p: &mut Packet, _stats: &mut RunStats) -> anyhow::Result<StageOutcome> {
-        let Some(split) = p.split.as_ref() else {
-            return Ok(StageOutcome::Continue);
-        };
         let mut budgets = self.budgets;
         if self.ladder.at_least(Rung::LowerFeatures) {
             budgets = [budgets[0] / 2, budgets[1] / 2];
         }
+        if let Some(whole) = self.whole.as_mut() {
+            let (rows, cols) = (p.gray.rows(), p.gray.cols());
+            if whole.rows() != rows || whole.cols() != cols {
+                *whole = Mat::new_rows_cols_with_default(
+                    rows,
+                    cols,
+                    opencv::core::CV_8UC1,
+                    opencv::core::Scalar::all(255.0),
+                )?;
+            }
+            // Budget 0 for intra: its mask is not looked at.
+            self.orb
+                .extract_contexts(&p.gray, [&*whole, &*whole], budgets, &mut p.features)?;
+            return Ok(StageOutcome::Continue);
+        }
+        let Some(split) = p.split.as_ref() else {
+            return Ok(StageOutcome::Continue);
+        };
         self.orb.extract_contexts(
             &p.gray,
             [&split.intra, &split.extra],
@@ -185,12 +315,23 @@ impl Stage for FeaturesStage {
         )?;
         Ok(StageOutcome::Continue)
     }
+    fn finish(&mut self, stats: &mut RunStats) -> anyhow::Result<()> {
+        if self.whole.is_some() {
+            stats.count("whole_frame_mode", 1);
+        }
+        Ok(())
+    }
 }
 
 /// `--save-labels`: writes the split as `labels/NNNNNN.png`, coded as gt/labels
-/// (0 exterior, 1 cabin, 2 dynamic, 255 not classified).
+/// (0 exterior, 1 cabin, 2 dynamic, 255 not classified). The path is rewritten in place in
+/// one reused buffer (no per-frame path formatting).
 pub struct LabelsStage {
     dir: PathBuf,
+    /// `out/labels/` followed by the current file name.
+    path: String,
+    /// Length of the folder part of `path`.
+    dir_len: usize,
     buf: opencv::core::Mat,
     params: Vector<i32>,
 }
@@ -201,29 +342,44 @@ impl LabelsStage {
         let dir = out.join("labels");
         std::fs::create_dir_all(&dir)
             .with_context(|| format!("cannot create {}", dir.display()))?;
+        let mut path = dir
+            .to_str()
+            .with_context(|| format!("labels folder {} is not UTF-8", dir.display()))?
+            .to_string();
+        path.push('/');
+        let dir_len = path.len();
+        // Room for the six-digit name (or more) so the buffer never grows.
+        path.reserve(LABEL_NAME_RESERVE);
         Ok(LabelsStage {
             dir,
+            path,
+            dir_len,
             buf: Default::default(),
             params: Vector::new(),
         })
     }
 }
 
+/// Bytes reserved for a labels file name (`NNNNNN.png` with room for larger numbers).
+const LABEL_NAME_RESERVE: usize = 24;
+
 impl Stage for LabelsStage {
     fn name(&self) -> &'static str {
         "save_labels"
     }
     fn process(&mut self, p: &mut Packet, _stats: &mut RunStats) -> anyhow::Result<StageOutcome> {
+        use std::fmt::Write as _;
         let Some(split) = p.split.as_ref() else {
             return Ok(StageOutcome::Continue);
         };
         crate::perception::labels::encode_labels(split, &p.dynamic, &mut self.buf)?;
-        let path = self.dir.join(format!("{:06}.png", p.frame.index));
-        let s = path.to_str().context("labels path is not UTF-8")?;
+        self.path.truncate(self.dir_len);
+        write!(self.path, "{:06}.png", p.frame.index)?;
         anyhow::ensure!(
-            imgcodecs::imwrite(s, &self.buf, &self.params)?,
-            "cannot write {}",
-            path.display()
+            imgcodecs::imwrite(&self.path, &self.buf, &self.params)?,
+            "cannot write {} (in {})",
+            self.path,
+            self.dir.display()
         );
         Ok(StageOutcome::Continue)
     }

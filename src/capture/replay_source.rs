@@ -1,0 +1,349 @@
+//! The replay [`FrameSource`]: frames of a [`ReplaySequence`] in order, decoded into the
+//! caller's reused buffers ([`FrameSource::next_into`]) together with the companion data
+//! the replay backends need (depth D(t) in mm, decoded; the ground-truth labels' file
+//! bytes, decoded by Alg. 1 only on the frames where it detects), so that all file reading
+//! and the per-frame PNG decoding happen on the source thread.
+//!
+//! Every path is built once when the source is made (no per-frame path formatting); files
+//! are read into one reused byte buffer and decoded with `imdecode` into the destination
+//! `Mat`, which keeps its allocation when size and type repeat.
+//!
+//! Looping (`[input] loop = N`, `seer-var run --loop N`): the drive is replayed N times in a
+//! row. Times stay strictly increasing: loop `l` adds `l × (span + period)` to each recorded
+//! time (span = last − first time, period = the mean frame interval), and frame numbers add
+//! `l × (last number + 1)`, so every frame of the run has its own number and time.
+
+use super::replay::{check_size, ReplayError, ReplaySequence};
+use super::{FillOutcome, Frame, FrameAux, FrameSource, SourceEvent};
+use crate::geometry::Camera;
+use opencv::core::{self, Mat};
+use opencv::imgcodecs;
+use opencv::prelude::*;
+use std::io::Read as _;
+use std::path::{Path, PathBuf};
+
+/// Nanoseconds per second (frame period of a one-frame drive from its fps).
+const NS_PER_S: f64 = 1e9;
+
+/// The replay source. A frame file that does not decode is reported as
+/// [`SourceEvent::Skipped`] / [`FillOutcome::Skipped`] and the replay goes on.
+pub struct ReplaySource {
+    seq: ReplaySequence,
+    next: usize,
+    loops: usize,
+    loop_i: usize,
+    /// Per row: the depth PNG when the drive has one for it and depth is wanted.
+    depth_paths: Vec<Option<PathBuf>>,
+    /// Per row: the labels PNG when the drive has one for it and labels are wanted.
+    label_paths: Vec<Option<PathBuf>>,
+    /// File bytes, reused for every read.
+    buf: Vec<u8>,
+    /// Time added per loop, ns.
+    loop_dt_ns: i64,
+    /// Frame number added per loop.
+    loop_dindex: u64,
+}
+
+impl ReplaySource {
+    /// A source over an opened sequence (frames only, played once).
+    pub fn new(seq: ReplaySequence) -> Self {
+        let n = seq.len();
+        // An opened sequence has at least one frame; the fallbacks keep this total.
+        let first_t = seq.frames.first().map_or(0, |f| f.t_ns);
+        let (last_t, last_index) = seq.frames.last().map_or((0, 0), |f| (f.t_ns, f.index));
+        let span = last_t - first_t;
+        let period = if n >= 2 {
+            span / (n as i64 - 1)
+        } else {
+            (NS_PER_S / seq.meta.fps).round() as i64
+        };
+        ReplaySource {
+            next: 0,
+            loops: 1,
+            loop_i: 0,
+            depth_paths: Vec::new(),
+            label_paths: Vec::new(),
+            buf: Vec::new(),
+            loop_dt_ns: span + period.max(1),
+            loop_dindex: last_index + 1,
+            seq,
+        }
+    }
+
+    /// Also reads and decodes each frame's `depth/` PNG (`depth`) and `gt/labels` PNG
+    /// (`labels`) into [`FrameAux`] in [`FrameSource::next_into`]. Which rows have the files
+    /// is looked up here, once.
+    pub fn with_aux(mut self, depth: bool, labels: bool) -> Self {
+        let n = self.seq.len();
+        let exists = |p: PathBuf| p.is_file().then_some(p);
+        self.depth_paths = if depth {
+            (0..n).map(|i| exists(self.seq.depth_path(i))).collect()
+        } else {
+            Vec::new()
+        };
+        self.label_paths = if labels {
+            (0..n).map(|i| exists(self.seq.labels_path(i))).collect()
+        } else {
+            Vec::new()
+        };
+        self
+    }
+
+    /// Plays the drive `n` times in a row (`n ≥ 1`; 0 is taken as 1), with times and frame
+    /// numbers shifted per loop as the module documentation says.
+    pub fn with_loops(mut self, n: usize) -> Self {
+        self.loops = n.max(1);
+        self
+    }
+
+    /// The sequence.
+    pub fn sequence(&self) -> &ReplaySequence {
+        &self.seq
+    }
+
+    /// Row `i`'s frame number and time in the current loop.
+    fn entry(&self, i: usize) -> (u64, i64) {
+        let e = self.seq.frames[i];
+        let l = self.loop_i as u64;
+        (
+            e.index + l * self.loop_dindex,
+            e.t_ns + l as i64 * self.loop_dt_ns,
+        )
+    }
+
+    /// Decodes row `i` into `frame` and `aux`.
+    fn fill(&mut self, i: usize, frame: &mut Frame, aux: &mut FrameAux) -> Result<(), ReplayError> {
+        let (w, h) = (self.seq.meta.width, self.seq.meta.height);
+        read_decode(
+            self.seq.frame_path(i),
+            &mut self.buf,
+            imgcodecs::IMREAD_COLOR,
+            &mut frame.image,
+        )?;
+        check_size(self.seq.frame_path(i), &frame.image, w, h)?;
+        aux.has_depth = false;
+        if let (false, Some(Some(p))) = (aux.skip_depth, self.depth_paths.get(i)) {
+            read_decode(
+                p,
+                &mut self.buf,
+                imgcodecs::IMREAD_UNCHANGED,
+                &mut aux.depth_mm,
+            )?;
+            if aux.depth_mm.typ() != core::CV_16UC1 {
+                return Err(ReplayError {
+                    path: p.display().to_string(),
+                    line: None,
+                    msg: format!(
+                        "depth must be a 16-bit grey PNG (millimetres), found OpenCV type {}",
+                        aux.depth_mm.typ()
+                    ),
+                });
+            }
+            check_size(p, &aux.depth_mm, w, h)?;
+            aux.has_depth = true;
+        }
+        aux.has_labels = false;
+        if let Some(Some(p)) = self.label_paths.get(i) {
+            read_file(p, &mut aux.labels_png)?;
+            aux.has_labels = true;
+        }
+        Ok(())
+    }
+}
+
+/// Decodes a labels PNG read by the source ([`FrameAux::labels_png`]) into `dst` (reusing
+/// its buffer) and checks it is `CV_8UC1` of `w`×`h`; `what` names the frame in errors.
+pub fn decode_labels(png: &[u8], w: i32, h: i32, dst: &mut Mat, what: u64) -> anyhow::Result<()> {
+    let src = Mat::from_slice(png)?;
+    let out = imgcodecs::imdecode_to(&src, imgcodecs::IMREAD_UNCHANGED, dst)?;
+    anyhow::ensure!(
+        !out.empty() && !dst.empty(),
+        "gt/labels of frame {what}: image does not decode (corrupt or truncated)"
+    );
+    anyhow::ensure!(
+        dst.typ() == core::CV_8UC1,
+        "gt/labels of frame {what}: labels must be an 8-bit grey PNG, found OpenCV type {}",
+        dst.typ()
+    );
+    anyhow::ensure!(
+        dst.cols() == w && dst.rows() == h,
+        "gt/labels of frame {what}: image is {}x{}, the frames are {w}x{h}",
+        dst.cols(),
+        dst.rows()
+    );
+    Ok(())
+}
+
+/// Reads `path` into `buf` (reusing its capacity).
+fn read_file(path: &Path, buf: &mut Vec<u8>) -> Result<(), ReplayError> {
+    buf.clear();
+    std::fs::File::open(path)
+        .and_then(|mut f| f.read_to_end(buf))
+        .map(|_| ())
+        .map_err(|e| ReplayError {
+            path: path.display().to_string(),
+            line: None,
+            msg: e.to_string(),
+        })
+}
+
+/// Reads `path` into `buf` and decodes it into `dst` (reusing its buffer).
+fn read_decode(
+    path: &Path,
+    buf: &mut Vec<u8>,
+    flags: i32,
+    dst: &mut Mat,
+) -> Result<(), ReplayError> {
+    let err = |m: String| ReplayError {
+        path: path.display().to_string(),
+        line: None,
+        msg: m,
+    };
+    read_file(path, buf)?;
+    let src = Mat::from_slice(buf.as_slice()).map_err(|e| err(e.to_string()))?;
+    // `imdecode_to` returns an empty Mat when decoding fails (then `dst` holds garbage).
+    let out = imgcodecs::imdecode_to(&src, flags, dst).map_err(|e| err(e.to_string()))?;
+    if out.empty() || dst.empty() {
+        return Err(err("image does not decode (corrupt or truncated)".into()));
+    }
+    Ok(())
+}
+
+impl FrameSource for ReplaySource {
+    fn name(&self) -> String {
+        format!("replay:{}", self.seq.dir.display())
+    }
+    fn camera(&self) -> &Camera {
+        &self.seq.camera
+    }
+    fn fps(&self) -> f64 {
+        self.seq.meta.fps
+    }
+    fn len_hint(&self) -> Option<usize> {
+        Some(self.seq.len() * self.loops)
+    }
+    fn next_event(&mut self) -> anyhow::Result<SourceEvent> {
+        let mut frame = Frame {
+            index: 0,
+            t_ns: 0,
+            image: Mat::default(),
+        };
+        let mut aux = FrameAux::default();
+        Ok(match self.next_into(&mut frame, &mut aux)? {
+            FillOutcome::Frame => SourceEvent::Frame(frame),
+            FillOutcome::Skipped { index, reason } => SourceEvent::Skipped { index, reason },
+            FillOutcome::End => SourceEvent::End,
+        })
+    }
+    fn next_into(&mut self, frame: &mut Frame, aux: &mut FrameAux) -> anyhow::Result<FillOutcome> {
+        if self.next >= self.seq.len() {
+            if self.loop_i + 1 >= self.loops {
+                return Ok(FillOutcome::End);
+            }
+            self.loop_i += 1;
+            self.next = 0;
+        }
+        let i = self.next;
+        self.next += 1;
+        let (index, t_ns) = self.entry(i);
+        match self.fill(i, frame, aux) {
+            Ok(()) => {
+                frame.index = index;
+                frame.t_ns = t_ns;
+                Ok(FillOutcome::Frame)
+            }
+            Err(e) => Ok(FillOutcome::Skipped {
+                index: Some(index),
+                reason: e.to_string(),
+            }),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::capture::replay::{ReplayMeta, ReplayWriter, FORMAT};
+    use opencv::core::{Scalar, CV_16UC1, CV_8UC1, CV_8UC3};
+
+    fn drive(dir: &Path, n: usize) {
+        let meta = ReplayMeta {
+            format: FORMAT.into(),
+            name: "t".into(),
+            fps: 10.0,
+            width: 16,
+            height: 12,
+            camera: Camera::pinhole(16, 12, 10.0, 10.0, 8.0, 6.0).params,
+            vehicle: None,
+        };
+        let mut w = ReplayWriter::create(dir, meta).unwrap();
+        for i in 0..n {
+            let v = (i * 30) as f64;
+            let img = Mat::new_rows_cols_with_default(12, 16, CV_8UC3, Scalar::all(v)).unwrap();
+            let d =
+                Mat::new_rows_cols_with_default(12, 16, CV_16UC1, Scalar::all(v * 10.0)).unwrap();
+            let l =
+                Mat::new_rows_cols_with_default(12, 16, CV_8UC1, Scalar::all(i as f64)).unwrap();
+            w.write_frame(i as u64 + 3, 100 + i as i64 * 100, &img, Some(&d), Some(&l))
+                .unwrap();
+        }
+        w.finish().unwrap();
+    }
+
+    #[test]
+    fn fills_reused_buffers_with_the_same_pixels_as_the_loaders() {
+        let tmp = tempfile::tempdir().unwrap();
+        drive(tmp.path(), 3);
+        let seq = ReplaySequence::open(tmp.path()).unwrap();
+        let mut src = ReplaySource::new(seq.clone()).with_aux(true, true);
+        let mut f = Frame {
+            index: 0,
+            t_ns: 0,
+            image: Mat::default(),
+        };
+        let mut aux = FrameAux::default();
+        let mut data_ptr = None;
+        for i in 0..3 {
+            assert!(matches!(
+                src.next_into(&mut f, &mut aux).unwrap(),
+                FillOutcome::Frame
+            ));
+            assert_eq!((f.index, f.t_ns), (i as u64 + 3, 100 + i as i64 * 100));
+            let diff = |a: &Mat, b: &Mat| core::norm2_def(a, b).unwrap();
+            assert_eq!(diff(&f.image, &seq.load_image(i).unwrap()), 0.0);
+            assert_eq!(
+                diff(&aux.depth_mm, &seq.load_depth_mm(i).unwrap().unwrap()),
+                0.0
+            );
+            let mut labels = Mat::default();
+            decode_labels(&aux.labels_png, 16, 12, &mut labels, f.index).unwrap();
+            assert_eq!(diff(&labels, &seq.load_labels(i).unwrap().unwrap()), 0.0);
+            assert!(aux.has_depth && aux.has_labels);
+            // The image buffer is reused from the second frame on.
+            let p = f.image.data() as usize;
+            assert_eq!(*data_ptr.get_or_insert(p), p);
+        }
+        assert!(matches!(
+            src.next_into(&mut f, &mut aux).unwrap(),
+            FillOutcome::End
+        ));
+    }
+
+    #[test]
+    fn loops_keep_times_and_numbers_increasing() {
+        let tmp = tempfile::tempdir().unwrap();
+        drive(tmp.path(), 3);
+        let seq = ReplaySequence::open(tmp.path()).unwrap();
+        let mut src = ReplaySource::new(seq).with_loops(3);
+        assert_eq!(src.len_hint(), Some(9));
+        let mut got = Vec::new();
+        while let SourceEvent::Frame(f) = src.next_event().unwrap() {
+            got.push((f.index, f.t_ns));
+        }
+        assert_eq!(got.len(), 9);
+        // Loop 1 starts one period (100 ns) after loop 0 ends; numbers after the last (5).
+        assert_eq!(got[3], (9, 400));
+        assert_eq!(got[8], (3 + 2 * 6 + 2, 100 + 2 * 300 + 200));
+        assert!(got.windows(2).all(|w| w[1].0 > w[0].0 && w[1].1 > w[0].1));
+    }
+}

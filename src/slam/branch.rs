@@ -9,6 +9,8 @@ use super::frame::{Frame, ScalePyramid};
 use super::initializer::{initialize, refine, InitConfig};
 use super::local_mapping::{LocalMapper, LocalMappingConfig};
 use super::map::{KfId, Map};
+use super::mapping_thread::{LocalMappingMode, MappingThread};
+
 use super::matcher::search_for_init;
 use super::self_check::{SelfCheck, SelfCheckConfig, SpeedLog};
 use super::{TrackOutput, TrackedPoint, Tracker, TrackingState};
@@ -30,6 +32,11 @@ pub enum MetricScale {
     /// ([`SlamBranch::observe_speed`]) between the two initial frames.
     CanSpeed,
 }
+
+/// A map lost while it holds fewer keyframes than this is dropped at once and a new one
+/// initialised (ORB-SLAM3 monocular: 10 keyframes; the synthetic highway lost its
+/// two-keyframe initial map at the next frame and then waited the full `new_map_after_s`).
+const EARLY_LOSS_KEYFRAMES: usize = 6;
 
 /// Settings of one branch (config `[slam.intra]` / `[slam.extra]`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -65,10 +72,28 @@ pub struct BranchConfig {
     /// Insert a keyframe when tracked points fall under this fraction of the reference
     /// keyframe's (ORB-SLAM monocular: 0.9).
     pub keyframe_ratio: f64,
+    /// Window factor of the local-map projection search when tracking (ORB-SLAM: 1, i.e.
+    /// 2.5–4 px × the level's scale).
+    pub local_search_factor: f64,
     /// Covisible keyframes free in the local BA.
     pub local_window: usize,
     /// Covisible keyframes used to triangulate new points.
     pub triangulation_neighbours: usize,
+    /// Fuse a new keyframe's points with its covisible keyframes' (ORB-SLAM's
+    /// `SearchInNeighbors`). Off by default: measured on the synthetic drives it holds the
+    /// world branch's scale (garage: local scale constant within 2 % over 90 frames instead
+    /// of drifting 15 %) but the world branch then loses tracking where the view changes fast
+    /// (garage frame 96); experimental until that is understood.
+    pub fuse_points: bool,
+    /// Cull redundant keyframes (ORB-SLAM: 90 % of their points seen by three others).
+    pub cull_keyframes: bool,
+    /// Where local mapping runs: `sync` (in `track`), `deterministic` (background thread,
+    /// applied `local_mapping_lag_frames` later; lock-step) or `when_ready` (background,
+    /// applied when done; real time). See `mapping_thread`.
+    pub local_mapping: LocalMappingMode,
+    /// `deterministic` mode: the local BA of a keyframe inserted at frame k is applied before
+    /// frame k + this is tracked (≥ 1).
+    pub local_mapping_lag_frames: u32,
     /// Most recent keyframes searched when relocalising.
     pub reloc_keyframes: usize,
     /// Seconds lost before a new map is started (ORB-SLAM3's Atlas).
@@ -96,8 +121,13 @@ impl Default for BranchConfig {
             keyframe_min_frames: 2,
             keyframe_max_frames: 30,
             keyframe_ratio: 0.9,
+            local_search_factor: 1.0,
             local_window: 10,
             triangulation_neighbours: 10,
+            fuse_points: false,
+            cull_keyframes: true,
+            local_mapping: LocalMappingMode::Sync,
+            local_mapping_lag_frames: 1,
             reloc_keyframes: 20,
             new_map_after_s: 3.0,
             metric_scale: MetricScale::None,
@@ -107,21 +137,36 @@ impl Default for BranchConfig {
 }
 
 impl BranchConfig {
-    /// The defaults for a context: the cabin branch accepts a lower initial parallax (a
-    /// head translates by centimetres in front of a cabin ≈ 1 m away, so ORB-SLAM's 1° takes
-    /// seconds to build up) and, when the homography chosen by `R_H` is rejected (its
-    /// two-fold decomposition is ambiguous on the near-planar dashboard seen under mostly
-    /// rotation), also checks the essential matrix; the world branch keeps ORB-SLAM's.
+    /// The defaults for a context. Both branches accept a lower initial parallax than
+    /// ORB-SLAM's 1° and, when the model chosen by `R_H` is rejected, also check the other
+    /// one:
+    /// - the cabin: a head translates by centimetres in front of a cabin ≈ 1 m away, so 1°
+    ///   takes seconds to build up, and the homography's two-fold decomposition is ambiguous
+    ///   on the near-planar dashboard seen under mostly rotation (the essential matrix
+    ///   resolves it);
+    /// - the world: on the highway (forward motion, far scenery, the road plane filling the
+    ///   lower image) the homography wins `R_H` but its decomposition is ambiguous, while the
+    ///   essential matrix reaches only 0.5–0.8° before the reference frame's matches run out
+    ///   (measured on `synth --preset highway`: with ORB-SLAM's rules the world branch
+    ///   initialised at frame 8 on a poor homography and was lost at frame 39).
     pub fn for_context(context: Context) -> Self {
-        /// Initial parallax for the cabin branch, degrees.
-        const INTRA_INIT_PARALLAX_DEG: f64 = 0.5;
+        /// Initial parallax for both branches, degrees.
+        const INIT_PARALLAX_DEG: f64 = 0.5;
+        /// World branch: seconds lost before a new map. Driving forward rarely returns to a
+        /// mapped place, so relocalisation seldom succeeds (highway, runtime features: lost
+        /// at frame 47, new map only at 140 with 3 s; 96 % coverage with 0.3 s).
+        const EXTRA_NEW_MAP_AFTER_S: f64 = 0.3;
+        let base = BranchConfig {
+            init_min_parallax_deg: INIT_PARALLAX_DEG,
+            init_try_other_model: true,
+            ..BranchConfig::default()
+        };
         match context {
-            Context::Intra => BranchConfig {
-                init_min_parallax_deg: INTRA_INIT_PARALLAX_DEG,
-                init_try_other_model: true,
-                ..BranchConfig::default()
+            Context::Intra => base,
+            Context::Extra => BranchConfig {
+                new_map_after_s: EXTRA_NEW_MAP_AFTER_S,
+                ..base
             },
-            Context::Extra => BranchConfig::default(),
         }
     }
 }
@@ -174,6 +219,7 @@ pub struct SlamBranch {
     pub(super) speed: SpeedLog,
     pub(super) stats: BranchStats,
     pub(super) scratch: super::tracking::Scratch,
+    pub(super) mapping_thread: Option<MappingThread>,
 }
 
 impl SlamBranch {
@@ -208,7 +254,7 @@ impl SlamBranch {
             .validate()
             .map_err(|e| anyhow::anyhow!("slam.{name}: camera: {e}"))?;
         let pyramid = ScalePyramid::new(cfg.scale_factor, cfg.levels);
-        Ok(SlamBranch {
+        SlamBranch {
             name: name.to_string(),
             context,
             camera,
@@ -232,8 +278,10 @@ impl SlamBranch {
             speed: SpeedLog::default(),
             stats: BranchStats::default(),
             scratch: Default::default(),
+            mapping_thread: None,
             cfg,
-        })
+        }
+        .with_local_mapping_thread()
     }
 
     /// The context this branch follows.
@@ -271,12 +319,17 @@ impl SlamBranch {
             triangulation_neighbours: self.cfg.triangulation_neighbours,
             local_window: self.cfg.local_window,
             bundle_adjust: true,
-            cull_keyframes: true,
+            cull_keyframes: self.cfg.cull_keyframes,
+            fuse: self.cfg.fuse_points,
         }
     }
 
     /// Starts a new, empty map (map id + 1).
     pub(super) fn new_map(&mut self) {
+        // A job for the old map is finished and dropped (its map id no longer matches).
+        if let Some(th) = self.mapping_thread.as_mut() {
+            let _ = th.take(true);
+        }
         let id = self.map.id + 1;
         self.map.reset(id);
         self.mapper.reset();
@@ -474,6 +527,7 @@ impl Tracker for SlamBranch {
         }
         self.last_t_ns = Some(t_ns);
         self.frame_index += 1;
+        self.poll_local_mapping(false);
         self.cur.load(t_ns, features, &self.camera);
         match self.state {
             TrackingState::NotInitialised => {
@@ -485,9 +539,19 @@ impl Tracker for SlamBranch {
                 if self.track_frame() {
                     self.after_tracking();
                 } else {
+                    tracing::debug!("{} frame {}: lost", self.name, self.frame_index - 1);
                     self.state = TrackingState::Lost;
                     self.lost_since_ns = Some(t_ns);
                     self.velocity = None;
+                    if self.map.keyframes.len() < EARLY_LOSS_KEYFRAMES
+                        && self.cur.len() >= self.cfg.init_min_features
+                    {
+                        // Lost right after initialisation although the frame has features
+                        // (ORB-SLAM3 resets such a map): the map is too young to relocalise
+                        // against; start again from this frame. (A covered lens stays Lost.)
+                        self.new_map();
+                        self.try_initialise()?;
+                    }
                 }
             }
             TrackingState::Lost => {

@@ -4,9 +4,11 @@
 //! covisible window free, the other observers fixed; Schur LM from `optimizer`), outlier
 //! removal, and redundant-keyframe culling.
 //!
-//! Design note: the branch runs it synchronously, inside `track`, so lock-step replays are
-//! deterministic (same input → same map → same poses). A background thread (ORB-SLAM's
-//! design) is the seam for later: everything here takes `&mut Map` and returns.
+//! The branch runs it synchronously inside `track` (default), or hands the local BA — the
+//! expensive part — to a background thread (`mapping_thread`): the cheap map edits
+//! ([`LocalMapper::process_front`]) stay on the tracking thread, the BA problem is copied
+//! out ([`LocalBa`]) and solved on the worker, and its result is applied at a point fixed by
+//! the branch's `LocalMappingMode`.
 
 use super::frame::ScalePyramid;
 use super::initializer::triangulate;
@@ -54,6 +56,9 @@ pub struct LocalMappingConfig {
     pub bundle_adjust: bool,
     /// Whether redundant keyframes are culled.
     pub cull_keyframes: bool,
+    /// Whether the new keyframe's points are fused with its neighbours' (ORB-SLAM's
+    /// `SearchInNeighbors`).
+    pub fuse: bool,
 }
 
 /// Local-mapping state kept between keyframes.
@@ -61,6 +66,9 @@ pub struct LocalMappingConfig {
 pub struct LocalMapper {
     recent: Vec<MpId>,
     pairs: Vec<(u32, u32)>,
+    fuse_scratch: super::fusion::FuseScratch,
+    /// Points fused so far.
+    pub fused: u64,
     /// Points created so far.
     pub created: u64,
     /// Points culled so far.
@@ -80,7 +88,7 @@ impl LocalMapper {
         self.recent.clear();
     }
 
-    /// Processes a newly inserted keyframe.
+    /// Processes a newly inserted keyframe (synchronously, local BA included).
     pub fn process(
         &mut self,
         map: &mut Map,
@@ -89,9 +97,24 @@ impl LocalMapper {
         pyramid: &ScalePyramid,
         cfg: &LocalMappingConfig,
     ) {
-        let Some(k) = map.keyframes.get(&kf) else {
-            return;
-        };
+        if let Some(mut ba) = self.process_front(map, kf, camera, pyramid, cfg) {
+            solve_local_ba(camera, &mut ba);
+            apply_local_ba(map, &ba, camera, pyramid);
+        }
+        self.process_back(map, kf, cfg);
+    }
+
+    /// The part of [`LocalMapper::process`] before the local BA: point updates, culling,
+    /// triangulation, fusion; returns the local BA to solve (when enabled and non-empty).
+    pub fn process_front(
+        &mut self,
+        map: &mut Map,
+        kf: KfId,
+        camera: &Camera,
+        pyramid: &ScalePyramid,
+        cfg: &LocalMappingConfig,
+    ) -> Option<LocalBa> {
+        let k = map.keyframes.get(&kf)?;
         let pts: Vec<MpId> = k.points.iter().flatten().copied().collect();
         for mp in pts {
             map.update_normal_and_depth(mp, pyramid);
@@ -101,12 +124,36 @@ impl LocalMapper {
         self.cull_points(map, kf);
         self.create_points(map, kf, camera, pyramid, cfg);
         map.update_connections(kf);
-        if cfg.bundle_adjust {
-            local_bundle_adjust(map, kf, camera, pyramid, cfg.local_window);
+        if cfg.fuse {
+            self.fused += super::fusion::search_in_neighbours(
+                map,
+                kf,
+                camera,
+                pyramid,
+                &mut self.fuse_scratch,
+            ) as u64;
         }
-        if cfg.cull_keyframes {
+        if cfg.bundle_adjust {
+            build_local_ba(map, kf, cfg.local_window, pyramid)
+        } else {
+            None
+        }
+    }
+
+    /// The part after the local BA has been applied: redundant-keyframe culling.
+    pub fn process_back(&mut self, map: &mut Map, kf: KfId, cfg: &LocalMappingConfig) {
+        if cfg.cull_keyframes && map.keyframes.contains_key(&kf) {
             self.culled_keyframes += cull_keyframes(map, kf) as u64;
         }
+        tracing::trace!(
+            "kf {kf}: created {} fused {} culled {} culled kfs {}, map {} kfs {} pts",
+            self.created,
+            self.fused,
+            self.culled,
+            self.culled_keyframes,
+            map.keyframes.len(),
+            map.points.len()
+        );
     }
 
     fn cull_points(&mut self, map: &mut Map, cur: KfId) {
@@ -213,6 +260,22 @@ impl LocalMapper {
     }
 }
 
+/// A local bundle adjustment taken out of the map: the problem and which keyframes, points
+/// and observations its entries stand for. Built on the tracking thread, solved anywhere
+/// (it owns its data), applied back to the map.
+#[derive(Clone, Debug)]
+pub struct LocalBa {
+    /// The keyframe whose insertion asked for it.
+    pub kf: KfId,
+    /// Id of the map it was built from (a result for an older map is dropped).
+    pub map_id: u32,
+    /// The problem (poses, points, observations).
+    pub prob: BaProblem,
+    cam_ids: Vec<KfId>,
+    point_ids: Vec<MpId>,
+    obs_ref: Vec<(MpId, KfId)>,
+}
+
 /// Local bundle adjustment around `kf`: it and up to `window` covisible keyframes are free,
 /// other keyframes observing the local points are fixed, as is the map's first keyframe.
 /// Outlier observations (χ² > 5.991 or behind the camera) are removed from the map.
@@ -223,9 +286,21 @@ pub fn local_bundle_adjust(
     pyramid: &ScalePyramid,
     window: usize,
 ) {
-    let Some(k) = map.keyframes.get(&kf) else {
-        return;
-    };
+    if let Some(mut ba) = build_local_ba(map, kf, window, pyramid) {
+        solve_local_ba(camera, &mut ba);
+        apply_local_ba(map, &ba, camera, pyramid);
+    }
+}
+
+/// Builds the local BA of `kf` (see [`local_bundle_adjust`]); `None` when there is nothing
+/// to optimise.
+pub fn build_local_ba(
+    map: &Map,
+    kf: KfId,
+    window: usize,
+    pyramid: &ScalePyramid,
+) -> Option<LocalBa> {
+    let k = map.keyframes.get(&kf)?;
     let first_kf = map.keyframes.keys().next().copied().unwrap_or(kf);
     let mut local: Vec<KfId> = vec![kf];
     local.extend(k.best_covisible(window));
@@ -297,7 +372,7 @@ pub fn local_bundle_adjust(
         }
     }
     if prob.obs.is_empty() || prob.fixed.iter().all(|f| *f) {
-        return;
+        return None;
     }
     tracing::trace!(
         "local BA at kf {kf}: {} poses ({} fixed: {:?}), {} points, {} obs, kfs in map {:?}",
@@ -313,32 +388,53 @@ pub fn local_bundle_adjust(
         prob.obs.len(),
         map.keyframes.keys().collect::<Vec<_>>()
     );
+    Some(LocalBa {
+        kf,
+        map_id: map.id,
+        prob,
+        cam_ids,
+        point_ids,
+        obs_ref,
+    })
+}
+
+/// Solves a local BA: a first pass, outliers (χ² > 5.991) excluded, a second pass.
+pub fn solve_local_ba(camera: &Camera, ba: &mut LocalBa) {
+    let prob = &mut ba.prob;
     let mut skip = vec![false; prob.obs.len()];
-    bundle_adjust(camera, &mut prob, BA_ITERS_FIRST, &skip);
+    bundle_adjust(camera, prob, BA_ITERS_FIRST, &skip);
     for (i, s) in skip.iter_mut().enumerate() {
         *s = prob.chi2(camera, i) > CHI2_2DOF;
     }
-    bundle_adjust(camera, &mut prob, BA_ITERS_SECOND, &skip);
-    // Write back.
-    for (ci, id) in cam_ids.iter().enumerate() {
+    bundle_adjust(camera, prob, BA_ITERS_SECOND, &skip);
+}
+
+/// Writes a solved local BA back: free keyframe poses and point positions (those still in
+/// the map), outlier observations erased, normals and scale ranges refreshed.
+pub fn apply_local_ba(map: &mut Map, ba: &LocalBa, camera: &Camera, pyramid: &ScalePyramid) {
+    if ba.map_id != map.id {
+        return;
+    }
+    let prob = &ba.prob;
+    for (ci, id) in ba.cam_ids.iter().enumerate() {
         if !prob.fixed[ci] {
             if let Some(k) = map.keyframes.get_mut(id) {
                 k.tcw = prob.poses[ci];
             }
         }
     }
-    for (pi, id) in point_ids.iter().enumerate() {
+    for (pi, id) in ba.point_ids.iter().enumerate() {
         if let Some(p) = map.points.get_mut(id) {
             p.pos = prob.points[pi];
         }
     }
-    for (i, &(mp, kfid)) in obs_ref.iter().enumerate() {
+    for (i, &(mp, kfid)) in ba.obs_ref.iter().enumerate() {
         if prob.chi2(camera, i) > CHI2_2DOF {
             map.erase_observation(mp, kfid);
         }
     }
-    for id in point_ids {
-        map.update_normal_and_depth(id, pyramid);
+    for id in &ba.point_ids {
+        map.update_normal_and_depth(*id, pyramid);
     }
 }
 

@@ -3,9 +3,11 @@
 
 pub mod branch;
 pub mod frame;
+pub mod fusion;
 pub mod initializer;
 pub mod local_mapping;
 pub mod map;
+pub mod mapping_thread;
 pub mod matcher;
 pub mod optimizer;
 pub mod relocalization;
@@ -13,6 +15,7 @@ pub mod self_check;
 pub mod tracking;
 
 pub use branch::{BranchConfig, BranchStats, MetricScale, SlamBranch};
+pub use mapping_thread::LocalMappingMode;
 pub use self_check::SelfCheckConfig;
 
 use crate::features::Features;

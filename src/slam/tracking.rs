@@ -29,6 +29,8 @@ const MAX_LOCAL_KFS: usize = 80;
 const LOCAL_NEIGHBOURS: usize = 10;
 /// Window factor in the local-map search just after relocalisation (ORB-SLAM: 5, else 1).
 const RELOC_WINDOW_FACTOR: f64 = 5.0;
+/// Window factor of the local-map search from the predicted pose alone (last fallback).
+const PREDICTED_WINDOW_FACTOR: f64 = 3.0;
 /// Frames after a relocalisation in which the stricter inlier count applies.
 const RELOC_GRACE_FRAMES: u64 = 30;
 /// Observations a reference-keyframe point needs to count in the keyframe decision.
@@ -71,9 +73,17 @@ impl SlamBranch {
             ok = self.track_reference_keyframe();
         }
         if !ok {
+            if let Some(v) = self.velocity {
+                // The view changed too fast for the last frame's points (a gantry passing
+                // overhead on the highway takes most of them at once): search the local
+                // map directly around the predicted pose, with a wider window.
+                self.cur.tcw = super::optimizer::renormalize(&(v * self.last.tcw));
+                self.cur.points.iter_mut().for_each(|p| *p = None);
+                return self.track_local_map(PREDICTED_WINDOW_FACTOR);
+            }
             return false;
         }
-        self.track_local_map(1.0)
+        self.track_local_map(self.cfg.local_search_factor)
     }
 
     fn track_motion_model(&mut self, v: nalgebra::Isometry3<f64>) -> bool {
@@ -208,7 +218,8 @@ impl SlamBranch {
         self.scratch.cands = cands;
         let n = self.optimise_current();
         tracing::trace!(
-            "frame {}: local map {} kfs {} pts {} cands -> {n} inliers (ref kf {:?})",
+            "{} frame {}: local map {} kfs {} pts {} cands -> {n} inliers (ref kf {:?})",
+            self.name,
             self.frame_index - 1,
             self.scratch.local_kfs.len(),
             self.scratch.local_mps.len(),
@@ -240,6 +251,12 @@ impl SlamBranch {
                 for kf in p.obs.keys() {
                     *counts.entry(*kf).or_insert(0) += 1;
                 }
+            }
+        }
+        if counts.is_empty() {
+            // No matches yet (prediction fallback): the reference keyframe seeds the window.
+            if let Some(kf) = self.ref_kf.filter(|k| self.map.keyframes.contains_key(k)) {
+                counts.insert(kf, 1);
             }
         }
         let s = &mut self.scratch;
@@ -288,15 +305,37 @@ impl SlamBranch {
         self.velocity = Some(super::optimizer::renormalize(
             &(self.cur.tcw * self.last.tcw.inverse()),
         ));
-        if self.need_keyframe() {
+        if !self.mapping_busy() && self.need_keyframe() {
             let kf = self.map.add_keyframe(&self.cur);
-            tracing::trace!("frame {}: keyframe {kf}", self.frame_index - 1);
+            tracing::trace!(
+                "{} frame {}: keyframe {kf}",
+                self.name,
+                self.frame_index - 1
+            );
             self.stats.keyframes += 1;
             self.last_kf_frame = self.frame_index;
             let cfg = self.local_mapping_config();
-            self.mapper
-                .process(&mut self.map, kf, &self.camera, &self.pyramid, &cfg);
             self.ref_kf = Some(kf);
+            let job = match self.mapping_thread.as_ref() {
+                Some(_) => {
+                    self.mapper
+                        .process_front(&mut self.map, kf, &self.camera, &self.pyramid, &cfg)
+                }
+                None => {
+                    self.mapper
+                        .process(&mut self.map, kf, &self.camera, &self.pyramid, &cfg);
+                    None
+                }
+            };
+            let mut handed_off = false;
+            if let (Some(job), Some(th)) = (job, self.mapping_thread.as_mut()) {
+                let frame = self.frame_index;
+                handed_off = th.submit(Box::new(job), frame);
+            }
+            if self.mapping_thread.is_some() && !handed_off {
+                // Nothing to hand off (or no worker): finish the keyframe here.
+                self.mapper.process_back(&mut self.map, kf, &cfg);
+            }
             // Local BA may have moved the keyframe: the frame follows it.
             if let Some(k) = self.map.keyframes.get(&kf) {
                 self.cur.tcw = k.tcw;

@@ -2,6 +2,8 @@
 //! point-cloud sequences (tracking, ATE after Sim(3) alignment, relocalisation).
 
 mod drive;
+mod harness;
 mod kitti;
 mod synthetic;
+mod threaded;
 pub(crate) mod util;

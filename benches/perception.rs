@@ -4,6 +4,50 @@
 //! Goals (issue 4): Alg. 2 ≤ 2 ms and both contexts' ORB ≤ 15 ms (2 000 features) per
 //! 1408² frame on one core.
 
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicU64, Ordering};
+
+/// Counts Rust heap allocations (for the masked ORB's allocations per frame).
+struct Counting;
+static ALLOCS: AtomicU64 = AtomicU64::new(0);
+
+// SAFETY: forwards to the system allocator unchanged; only counts.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
+        ALLOCS.fetch_add(1, Ordering::Relaxed);
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc(l) }
+    }
+    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
+        // SAFETY: same contract as the caller's.
+        unsafe { System.dealloc(p, l) }
+    }
+}
+
+#[global_allocator]
+static A: Counting = Counting;
+
+#[test]
+#[ignore = "measurement (Rust allocations per frame, release only)"]
+fn bench_masked_orb_allocations() {
+    use seer_var::features::{Features, OrbExtractor, OrbOptions};
+    let (gray, intra, extra) = seer_var::features::bench::test_frame(1408).expect("frame");
+    let mut ex = OrbExtractor::new(&OrbOptions::default()).expect("extractor");
+    let mut out = [Features::default(), Features::default()];
+    for _ in 0..2 {
+        ex.extract_contexts(&gray, [&intra, &extra], [1000, 1000], &mut out)
+            .expect("extract");
+    }
+    let frames = 10;
+    let a0 = ALLOCS.load(Ordering::Relaxed);
+    for _ in 0..frames {
+        ex.extract_contexts(&gray, [&intra, &extra], [1000, 1000], &mut out)
+            .expect("extract");
+    }
+    let per = (ALLOCS.load(Ordering::Relaxed) - a0) as f64 / f64::from(frames);
+    println!("masked ORB 1408²: {per:.1} Rust allocations per frame after warm-up");
+}
+
 #[test]
 #[ignore = "timing measurement (release only); figures in issue 4's note"]
 fn bench_alg2_1408() {
@@ -20,6 +64,16 @@ fn bench_masked_orb_1408() {
     let b = seer_var::features::bench::bench_extract(1408, 2000, 15).expect("bench runs");
     println!(
         "masked ORB 1408², both contexts, {} features: {:.2} ms median, {:.2} ms min",
+        b.features, b.median_ms, b.min_ms
+    );
+}
+
+#[test]
+#[ignore = "timing measurement (release only); figures in issue 4's note"]
+fn bench_masked_orb_480() {
+    let b = seer_var::features::bench::bench_extract(480, 1000, 30).expect("bench runs");
+    println!(
+        "masked ORB 480², both contexts, {} features: {:.2} ms median, {:.2} ms min",
         b.features, b.median_ms, b.min_ms
     );
 }
@@ -62,4 +116,11 @@ fn bench_masked_orb_synth_1408() {
         "masked ORB on a synthetic urban 1408² frame, {} features: {:.2} ms median, {:.2} ms min",
         b.features, b.median_ms, b.min_ms
     );
+}
+
+#[test]
+#[ignore = "timing measurement (release only)"]
+fn bench_fast_1408() {
+    let (a, b, n, m) = seer_var::features::bench::bench_fast(1408, 5).expect("bench runs");
+    println!("FAST-20 level 0 1408²: ours {a:.2} ms ({n} corners), OpenCV {b:.2} ms ({m} corners)");
 }

@@ -98,3 +98,30 @@ pub fn bench_extract_with(
         features: out[0].len() + out[1].len(),
     })
 }
+
+/// Times FAST-20 with suppression on the level-0 `size²` test frame: (ours ms, OpenCV ms,
+/// our corners, OpenCV corners), one OpenCV thread.
+pub fn bench_fast(size: i32, iters: usize) -> anyhow::Result<(f64, f64, usize, usize)> {
+    use opencv::core::{KeyPoint, Vector};
+    let (gray, _, _) = test_frame(size)?;
+    let full = Mat::new_rows_cols_with_default(size, size, core::CV_8UC1, Scalar::all(255.0))?;
+    let threads = core::get_num_threads()?;
+    core::set_num_threads(1)?;
+    let mut fast = super::fast::Fast::default();
+    let (img, m) = (super::pyramid::plane(&gray)?, super::pyramid::plane(&full)?);
+    let mut n = 0;
+    let t = Instant::now();
+    for _ in 0..iters {
+        n = 0;
+        fast.detect(img, m, 19, 20, |_, _, _| n += 1);
+    }
+    let ours = t.elapsed().as_secs_f64() * 1e3 / iters as f64;
+    let mut kps = Vector::<KeyPoint>::new();
+    let t = Instant::now();
+    for _ in 0..iters {
+        opencv::features2d::fast(&gray, &mut kps, 20, true)?;
+    }
+    let theirs = t.elapsed().as_secs_f64() * 1e3 / iters as f64;
+    core::set_num_threads(threads)?;
+    Ok((ours, theirs, n, kps.len()))
+}

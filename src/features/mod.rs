@@ -1,10 +1,15 @@
 //! Masked feature extraction (inF, extF: ORB under each context's mask, well spread,
-//! pyramid, no corners along mask edges; [`orb`]) and descriptor matching (ratio test and
-//! mutual check; [`matching`]).
+//! pyramid, no corners along mask edges; [`orb`], built from `pyramid`, `fast`, `grid`,
+//! `describe`) and descriptor matching (ratio test and mutual check; [`matching`]).
 
 pub mod bench;
+mod describe;
+mod fast;
+mod grid;
 pub mod matching;
 pub mod orb;
+mod pattern;
+mod pyramid;
 
 pub use matching::{DescriptorMatch, MatchOptions, Matcher};
 pub use orb::{OrbExtractor, OrbOptions};
@@ -76,7 +81,8 @@ pub fn hamming(a: &Descriptor, b: &Descriptor) -> u32 {
 }
 
 /// Extracts features of a grey image under a mask (paper eq. 1: features only where the
-/// context's mask is set). Backends: ORB (OpenCV); SuperPoint (ONNX) later.
+/// context's mask is set). Backends: ORB ([`orb`]: our FAST, spreading and rBRIEF on OpenCV's
+/// resize and Gaussian); SuperPoint (ONNX) later.
 pub trait FeatureExtractor: Send {
     /// Backend name.
     fn name(&self) -> &str;
@@ -93,3 +99,5 @@ pub trait FeatureExtractor: Send {
 
 #[cfg(test)]
 mod tests;
+#[cfg(test)]
+mod tests_opencv;

@@ -1,31 +1,44 @@
-//! Masked ORB (inF, extF): OpenCV's ORB detector (FAST on an image pyramid, Harris score,
-//! intensity-centroid orientation, rBRIEF; FAST score) run **once** per frame over the union of the two
-//! context masks, then, in Rust:
-//! 1. each keypoint is given to the context whose mask holds it with a margin of
+//! Masked ORB (inF, extF; paper eq. 1) for both contexts in one pass, ORB-SLAM's extractor
+//! with OpenCV ORB's arithmetic:
+//! 1. one image pyramid per frame (`features::pyramid`), shared by both contexts;
+//! 2. FAST-9 with non-maximum suppression on every level (`features::fast`, OpenCV's FAST bit
+//!    for bit), only where either context's mask is set;
+//! 3. each corner goes to the context whose mask holds it with a margin of
 //!    [`OrbOptions::edge_margin_px`] · scale^octave around it (sampled on two rings): the
 //!    cabin/window edge moves with the head, so corners near a mask edge belong to neither
 //!    context and are dropped ("masks without false corners");
-//! 2. each context keeps its own budget, spread over the image as ORB-SLAM's distribution
-//!    does: buckets of (pyramid level, grid cell of `cell_px` · scale^level), filled
-//!    round-robin, best FAST response first within a bucket;
-//! 3. descriptors are computed only for the kept keypoints.
+//! 4. each context keeps its own budget, split over the levels as ORB-SLAM and OpenCV ORB do
+//!    (geometric in 1/scale; a level short of corners passes its rest on), and spread within a
+//!    level over its strongest `oversample` × budget corners on a grid of `cell_px` level
+//!    pixels (`features::grid`: strongest first, at most `cell_cap` per cell, the cap doubling
+//!    each round; with cap 1 every occupied cell gets a feature before any cell gets two);
+//! 5. orientation by intensity centroid and rBRIEF on the smoothed level, computed only for
+//!    the kept keypoints (`features::describe`; OpenCV ORB's pattern and rounding).
 //!
-//! Reuse map: OpenCV ORB for detection and description; the bucketing replaces ORB-SLAM's
-//! quadtree with the same effect (every occupied cell gets a feature before any cell gets
-//! two). Buffers (keypoint vectors, candidate list, descriptor matrix) are reused.
+//! Everything is integer or fixed-order float arithmetic: the output is deterministic. All
+//! buffers (pyramid `Mat`s, score rows, grids, key lists) belong to the extractor and are
+//! reused; after the first frame of a size nothing is allocated.
 
-use super::{Descriptor, FeatureExtractor, Features, Keypoint, DESCRIPTOR_BYTES};
-use opencv::core::{self, KeyPoint, Mat, Ptr, Vector};
-use opencv::features2d::{ORB_ScoreType, ORB};
+use super::describe::{self, HALF_PATCH};
+use super::fast::{Fast, Plane};
+use super::grid::{self, Corner, LevelCands, Spreader};
+use super::pyramid::{self, Pyramid};
+use super::{FeatureExtractor, Features, Keypoint};
+use opencv::core::{self, Mat};
 use opencv::prelude::*;
 use serde::{Deserialize, Serialize};
 
-/// Candidates detected per feature asked for, so the spreading has a choice.
-const DEFAULT_OVERSAMPLE: f32 = 2.0;
-/// ORB's border and patch size (OpenCV and ORB-SLAM default: 31 px).
-const PATCH_PX: i32 = 31;
+/// Default oversampling ([`OrbOptions::oversample`]).
+const DEFAULT_OVERSAMPLE: f32 = 1.5;
+/// ORB's patch size (OpenCV and ORB-SLAM: 31 px); the keypoint size is this × scale.
+const PATCH_PX: f32 = 31.0;
+/// No corner closer than this to a level's edge (ORB-SLAM's EDGE_THRESHOLD, 19 px): the
+/// rotated rBRIEF pattern reaches 13·√2 ≈ 18.4 px, the orientation disc 15 px.
+const EDGE_PX: usize = 19;
 /// Directions sampled on each ring of the mask-edge test.
 const RING_SAMPLES: usize = 16;
+/// Default first-round cap per grid cell ([`OrbOptions::cell_cap`]).
+const DEFAULT_CELL_CAP: u32 = 1;
 
 /// Options of the masked ORB extractor (config `[features.orb]`).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -41,8 +54,12 @@ pub struct OrbOptions {
     pub edge_margin_px: f32,
     /// Grid cell of the spreading at level 0, pixels (× scale^level at higher levels).
     pub cell_px: f32,
-    /// Candidates detected per feature asked for.
+    /// Size of the spreading's pool: a level's features are spread over its strongest
+    /// ⌈oversample · budget⌉ corners (all of them when those run short).
     pub oversample: f32,
+    /// Features a grid cell may hold in the first round of the spreading; the cap doubles
+    /// each round until the budget is met (1 = ORB-SLAM's one per cell first).
+    pub cell_cap: u32,
 }
 
 impl Default for OrbOptions {
@@ -54,6 +71,7 @@ impl Default for OrbOptions {
             edge_margin_px: 4.0,
             cell_px: 32.0,
             oversample: DEFAULT_OVERSAMPLE,
+            cell_cap: DEFAULT_CELL_CAP,
         }
     }
 }
@@ -95,63 +113,54 @@ impl OrbOptions {
     }
 }
 
+/// A kept keypoint before description: its context, level and corner.
 #[derive(Clone, Copy, Debug)]
-struct Candidate {
-    idx: u32,
+struct Chosen {
     ctx: u8,
-    bucket: u32,
-    rank: u32,
-    response: f32,
+    level: u8,
+    corner: Corner,
 }
 
-/// The masked ORB extractor. One instance serves both contexts.
+/// The masked ORB extractor. One instance serves both contexts; it owns every buffer.
 pub struct OrbExtractor {
     opts: OrbOptions,
-    orb: Ptr<ORB>,
-    detected: Vector<KeyPoint>,
-    chosen: Vector<KeyPoint>,
-    descriptors: Mat,
-    union: Mat,
-    cand: Vec<Candidate>,
-    ring: [(f32, f32); RING_SAMPLES],
+    /// s^l per level (OpenCV's `getScale`: `(float)pow(s, l)`).
     scales: Vec<f32>,
+    pyr: Pyramid,
+    fast: Fast,
+    /// Candidates per level, [intra, extra].
+    cands: Vec<[LevelCands; 2]>,
+    sel: Selector,
+    union: Mat,
+    /// Continuous copies of non-continuous inputs (grey, intra mask, extra mask).
+    copies: [Mat; 3],
+    ring: [(f32, f32); RING_SAMPLES],
+    umax: [usize; HALF_PATCH + 2],
 }
 
 impl OrbExtractor {
     /// An extractor; `Err` names a bad option.
     pub fn new(opts: &OrbOptions) -> anyhow::Result<OrbExtractor> {
         opts.validate().map_err(anyhow::Error::msg)?;
-        let orb = ORB::create(
-            1000,
-            opts.scale_factor,
-            i32::from(opts.levels),
-            PATCH_PX,
-            0,
-            2,
-            // FAST score, as ORB-SLAM's distribution keeps the strongest FAST response (and
-            // it saves OpenCV's Harris pass).
-            ORB_ScoreType::FAST_SCORE,
-            PATCH_PX,
-            i32::from(opts.fast_threshold),
-        )?;
         let mut ring = [(0.0, 0.0); RING_SAMPLES];
         for (i, r) in ring.iter_mut().enumerate() {
             let a = i as f32 * std::f32::consts::TAU / RING_SAMPLES as f32;
             *r = (a.cos(), a.sin());
         }
         let scales = (0..opts.levels)
-            .map(|l| opts.scale_factor.powi(i32::from(l)))
+            .map(|l| f64::from(opts.scale_factor).powf(f64::from(l)) as f32)
             .collect();
         Ok(OrbExtractor {
             opts: *opts,
-            orb,
-            detected: Vector::new(),
-            chosen: Vector::new(),
-            descriptors: Mat::default(),
-            union: Mat::default(),
-            cand: Vec::new(),
-            ring,
             scales,
+            pyr: Pyramid::default(),
+            fast: Fast::default(),
+            cands: (0..opts.levels).map(|_| Default::default()).collect(),
+            sel: Selector::default(),
+            union: Mat::default(),
+            copies: Default::default(),
+            ring,
+            umax: describe::disc_half_widths(),
         })
     }
 
@@ -161,8 +170,8 @@ impl OrbExtractor {
     }
 
     /// Extracts both contexts' features of `gray` (`CV_8UC1`) in one pass: `masks` are inV^α
-    /// and extV^α (`CV_8UC1`, non-zero = in), `budgets` the per-context feature budgets,
-    /// `out` [intra, extra] (cleared first, capacity kept).
+    /// and extV^α (`CV_8UC1`, non-zero = in; an empty `Mat` = context off), `budgets` the
+    /// per-context feature budgets, `out` [intra, extra] (cleared first, capacity kept).
     pub fn extract_contexts(
         &mut self,
         gray: &Mat,
@@ -187,6 +196,10 @@ impl OrbExtractor {
         if !used[0] && !used[1] {
             return Ok(());
         }
+        // Continuous views of the inputs (copies only for ROIs).
+        let [cg, ci, ce] = &mut self.copies;
+        let gray = continuous(gray, cg)?;
+        let masks = [continuous(masks[0], ci)?, continuous(masks[1], ce)?];
         let union: &Mat = match (used[0], used[1]) {
             (true, true) => {
                 core::bitwise_or_def(masks[0], masks[1], &mut self.union)?;
@@ -195,171 +208,240 @@ impl OrbExtractor {
             (true, false) => masks[0],
             _ => masks[1],
         };
-        let total = budgets[0] * usize::from(used[0]) + budgets[1] * usize::from(used[1]);
-        let n_detect = ((total as f32 * self.opts.oversample).ceil() as i32).max(1);
-        self.orb.set_max_features(n_detect)?;
-        self.orb.detect(gray, &mut self.detected, union)?;
+        self.pyr.build(gray, union, &self.scales)?;
 
-        // 1. Assign to a context with the edge margin; 2. bucket.
+        // Detect on every level; each corner to the context whose mask holds it.
         let views = [
-            MaskView::new(masks[0], used[0])?,
-            MaskView::new(masks[1], used[1])?,
+            if used[0] {
+                Some(pyramid::plane(masks[0])?)
+            } else {
+                None
+            },
+            if used[1] {
+                Some(pyramid::plane(masks[1])?)
+            } else {
+                None
+            },
         ];
-        self.cand.clear();
-        for (i, kp) in self.detected.iter().enumerate() {
-            let pt = kp.pt();
-            let level = (kp.octave().max(0) as usize).min(self.scales.len() - 1);
-            let s = self.scales[level];
-            let r = self.opts.edge_margin_px * s;
-            let Some(ctx) =
-                (0..2).find(|&c| used[c] && self.clear_of_edge(&views[c], pt.x, pt.y, r))
+        for l in 0..self.scales.len() {
+            let img = pyramid::plane(self.pyr.image(gray, l))?;
+            let lmask = pyramid::plane(self.pyr.mask(union, l))?;
+            let s = self.scales[l];
+            let cands = &mut self.cands[l];
+            for c in cands.iter_mut() {
+                c.clear();
+            }
+            self.fast.detect(
+                img,
+                lmask,
+                EDGE_PX,
+                self.opts.fast_threshold,
+                |x, y, score| {
+                    let (px, py) = (x as f32 * s, y as f32 * s);
+                    if let Some(ctx) = views
+                        .iter()
+                        .position(|v| v.as_ref().is_some_and(|m| mask_at(m, px, py)))
+                    {
+                        cands[ctx].push(Corner {
+                            x: x as u16,
+                            y: y as u16,
+                            score,
+                        });
+                    }
+                },
+            );
+            for c in cands.iter_mut() {
+                c.sort(&mut self.sel.spread.hist);
+            }
+        }
+
+        // Per context: level budgets, spread within a level, lazily clear of mask edges.
+        self.sel.chosen.clear();
+        for (ctx, view) in views.iter().enumerate() {
+            if let Some(m) = view {
+                let edge = EdgeTest {
+                    mask: m,
+                    ring: &self.ring,
+                    margin: self.opts.edge_margin_px,
+                };
+                self.sel.choose(
+                    &mut self.cands,
+                    &self.pyr,
+                    &self.scales,
+                    &self.opts,
+                    &edge,
+                    ctx,
+                    budgets[ctx],
+                );
+            }
+        }
+
+        // Orientation and descriptors of the kept ones only.
+        let levels = self.scales.len();
+        for l in 0..levels {
+            // The level's keypoints' bounding box.
+            let (mut x0, mut y0, mut x1, mut y1) = (u16::MAX, u16::MAX, 0u16, 0u16);
+            for c in self.sel.chosen.iter().filter(|c| usize::from(c.level) == l) {
+                x0 = x0.min(c.corner.x);
+                y0 = y0.min(c.corner.y);
+                x1 = x1.max(c.corner.x);
+                y1 = y1.max(c.corner.y);
+            }
+            if x1 >= x0 && y1 >= y0 {
+                let (x0, y0) = (i32::from(x0), i32::from(y0));
+                let r = core::Rect::new(x0, y0, i32::from(x1) - x0 + 1, i32::from(y1) - y0 + 1);
+                self.pyr.smooth(gray, l, r)?;
+            }
+        }
+        for l in 0..levels {
+            let Some(first) = self
+                .sel
+                .chosen
+                .iter()
+                .position(|c| usize::from(c.level) == l)
             else {
                 continue;
             };
-            let cell = self.opts.cell_px * s;
-            let (gx, gy) = ((pt.x / cell) as u32, (pt.y / cell) as u32);
-            let per_row = (cols as f32 / cell) as u32 + 1;
-            let bucket = ((level as u32) << 24) | (gy * per_row + gx);
-            self.cand.push(Candidate {
-                idx: i as u32,
-                ctx: ctx as u8,
-                bucket,
-                rank: 0,
-                response: kp.response(),
-            });
-        }
-        // Round-robin ranks within (context, bucket), best response first.
-        self.cand.sort_unstable_by(|a, b| {
-            (a.ctx, a.bucket)
-                .cmp(&(b.ctx, b.bucket))
-                .then(b.response.total_cmp(&a.response))
-        });
-        let mut prev: Option<(u8, u32)> = None;
-        let mut rank = 0;
-        for c in self.cand.iter_mut() {
-            if prev == Some((c.ctx, c.bucket)) {
-                rank += 1;
-            } else {
-                rank = 0;
-                prev = Some((c.ctx, c.bucket));
+            let img = pyramid::plane(self.pyr.image(gray, l))?;
+            let smooth = pyramid::plane(self.pyr.smoothed(l))?;
+            let s = self.scales[l];
+            for c in &self.sel.chosen[first..] {
+                if usize::from(c.level) != l {
+                    continue;
+                }
+                let (x, y) = (usize::from(c.corner.x), usize::from(c.corner.y));
+                let (m01, m10) = describe::moments(img, &self.umax, x, y);
+                let angle = core::fast_atan2(m01 as f32, m10 as f32)?;
+                let o = &mut out[usize::from(c.ctx)];
+                o.keypoints.push(Keypoint {
+                    x: x as f32 * s,
+                    y: y as f32 * s,
+                    octave: c.level,
+                    angle,
+                    response: f32::from(c.corner.score),
+                    size: PATCH_PX * s,
+                });
+                o.descriptors
+                    .push(describe::descriptor(smooth, x, y, angle));
             }
-            c.rank = rank;
-        }
-        self.cand.sort_unstable_by(|a, b| {
-            (a.ctx, a.rank)
-                .cmp(&(b.ctx, b.rank))
-                .then(b.response.total_cmp(&a.response))
-        });
-
-        // 3. Describe the kept ones (class_id carries the context through OpenCV's reordering).
-        self.chosen.clear();
-        let mut taken = [0usize; 2];
-        for c in &self.cand {
-            let ctx = usize::from(c.ctx);
-            if taken[ctx] >= budgets[ctx] {
-                continue;
-            }
-            taken[ctx] += 1;
-            let mut kp = self.detected.get(c.idx as usize)?;
-            kp.set_class_id(i32::from(c.ctx));
-            self.chosen.push(kp);
-        }
-        if self.chosen.is_empty() {
-            return Ok(());
-        }
-        self.orb
-            .compute(gray, &mut self.chosen, &mut self.descriptors)?;
-        let n = self.chosen.len();
-        anyhow::ensure!(
-            self.descriptors.rows() as usize == n
-                && self.descriptors.cols() as usize == DESCRIPTOR_BYTES,
-            "ORB gave {}x{} descriptors for {n} keypoints",
-            self.descriptors.rows(),
-            self.descriptors.cols()
-        );
-        for (i, kp) in self.chosen.iter().enumerate() {
-            let ctx = (kp.class_id().clamp(0, 1)) as usize;
-            let pt = kp.pt();
-            let row = self.descriptors.at_row::<u8>(i as i32)?;
-            let mut d: Descriptor = [0; DESCRIPTOR_BYTES];
-            d.copy_from_slice(row);
-            out[ctx].keypoints.push(Keypoint {
-                x: pt.x,
-                y: pt.y,
-                octave: kp.octave().clamp(0, 255) as u8,
-                angle: kp.angle(),
-                response: kp.response(),
-                size: kp.size(),
-            });
-            out[ctx].descriptors.push(d);
         }
         Ok(())
     }
+}
 
-    /// Whether `mask` is set at (x, y) and on two rings of radius r and r/2 around it
-    /// (outside the image counts as unset).
-    fn clear_of_edge(&self, mask: &MaskView<'_>, x: f32, y: f32, r: f32) -> bool {
-        if !mask.at(x, y) {
-            return false;
+/// The per-context selection's buffers.
+#[derive(Default)]
+struct Selector {
+    level_budget: Vec<usize>,
+    spread: Spreader,
+    chosen: Vec<Chosen>,
+}
+
+impl Selector {
+    /// Picks up to `budget` corners of context `ctx` into `chosen`: each level its share
+    /// (plus what lower levels could not fill), spread over the level's cells; what is still
+    /// missing after the top level is taken from any level's leftovers, bottom up.
+    #[allow(clippy::too_many_arguments)]
+    fn choose(
+        &mut self,
+        cands: &mut [[LevelCands; 2]],
+        pyr: &Pyramid,
+        scales: &[f32],
+        opts: &OrbOptions,
+        edge: &EdgeTest<'_>,
+        ctx: usize,
+        budget: usize,
+    ) {
+        let levels = cands.len();
+        grid::level_budgets(budget, levels, opts.scale_factor, &mut self.level_budget);
+        let cell = (opts.cell_px.round() as usize).max(1);
+        let mut carry = 0usize;
+        for pass in 0..2 {
+            for (l, lc) in cands.iter_mut().enumerate() {
+                let want = if pass == 0 {
+                    self.level_budget[l] + carry
+                } else {
+                    carry
+                };
+                let sz = pyr.size(l);
+                let s = scales[l];
+                let chosen = &mut self.chosen;
+                let n = self.spread.take(
+                    &mut lc[ctx],
+                    sz.width as usize,
+                    sz.height as usize,
+                    cell,
+                    opts.cell_cap,
+                    opts.oversample,
+                    want,
+                    |c| edge.clear(f32::from(c.x) * s, f32::from(c.y) * s, s),
+                    |corner| {
+                        chosen.push(Chosen {
+                            ctx: ctx as u8,
+                            level: l as u8,
+                            corner,
+                        })
+                    },
+                );
+                carry = want - n;
+            }
+            if carry == 0 {
+                break;
+            }
         }
-        if r < 0.5 {
-            return true;
-        }
-        self.ring.iter().all(|&(dx, dy)| {
-            mask.at(x + dx * r, y + dy * r) && mask.at(x + dx * r * 0.5, y + dy * r * 0.5)
-        })
     }
 }
 
-/// Row-major bytes of a continuous `CV_8UC1` mask, for fast lookups.
-struct MaskView<'a> {
-    data: &'a [u8],
-    rows: i32,
-    cols: i32,
-    owned: Option<Mat>,
+/// The mask-edge test of one context: set at the point and on two rings of radius
+/// margin · s and half that around it (outside the image counts as unset).
+struct EdgeTest<'a> {
+    mask: &'a Plane<'a>,
+    ring: &'a [(f32, f32); RING_SAMPLES],
+    margin: f32,
 }
 
-impl<'a> MaskView<'a> {
-    fn new(m: &'a Mat, used: bool) -> opencv::Result<MaskView<'a>> {
-        if !used {
-            return Ok(MaskView {
-                data: &[],
-                rows: 0,
-                cols: 0,
-                owned: None,
-            });
-        }
-        if m.is_continuous() {
-            return Ok(MaskView {
-                data: m.data_bytes()?,
-                rows: m.rows(),
-                cols: m.cols(),
-                owned: None,
-            });
-        }
-        let owned = m.try_clone()?;
-        Ok(MaskView {
-            data: &[],
-            rows: m.rows(),
-            cols: m.cols(),
-            owned: Some(owned),
-        })
+impl EdgeTest<'_> {
+    fn clear(&self, x: f32, y: f32, s: f32) -> bool {
+        clear_of_edge(self.ring, self.mask, x, y, self.margin * s)
     }
+}
 
-    fn at(&self, x: f32, y: f32) -> bool {
-        let (c, r) = (x.round() as i32, y.round() as i32);
-        if c < 0 || r < 0 || c >= self.cols || r >= self.rows {
-            return false;
-        }
-        let i = (r * self.cols + c) as usize;
-        match &self.owned {
-            // A clone is continuous.
-            Some(m) => m
-                .data_bytes()
-                .is_ok_and(|d| d.get(i).is_some_and(|&v| v != 0)),
-            None => self.data.get(i).is_some_and(|&v| v != 0),
-        }
+/// `m` itself when continuous, else a continuous copy in `buf` (reused).
+fn continuous<'a>(m: &'a Mat, buf: &'a mut Mat) -> opencv::Result<&'a Mat> {
+    if m.empty() || m.is_continuous() {
+        return Ok(m);
     }
+    m.copy_to(buf)?;
+    Ok(buf)
+}
+
+/// Whether `mask` is set at (x, y) rounded (outside the image counts as unset).
+#[inline]
+fn mask_at(mask: &Plane<'_>, x: f32, y: f32) -> bool {
+    let (c, r) = (x.round(), y.round());
+    if c < 0.0 || r < 0.0 || c >= mask.cols as f32 || r >= mask.rows as f32 {
+        return false;
+    }
+    mask.data[r as usize * mask.step + c as usize] != 0
+}
+
+/// Whether `mask` is set at (x, y) and on two rings of radius r and r/2 around it.
+fn clear_of_edge(
+    ring: &[(f32, f32); RING_SAMPLES],
+    mask: &Plane<'_>,
+    x: f32,
+    y: f32,
+    r: f32,
+) -> bool {
+    if !mask_at(mask, x, y) {
+        return false;
+    }
+    if r < 0.5 {
+        return true;
+    }
+    ring.iter().all(|&(dx, dy)| {
+        mask_at(mask, x + dx * r, y + dy * r) && mask_at(mask, x + dx * r * 0.5, y + dy * r * 0.5)
+    })
 }
 
 impl FeatureExtractor for OrbExtractor {

@@ -54,6 +54,9 @@ pub struct StepReport {
     pub added: usize,
     /// Tracked masks replaced by a fresh segmentation.
     pub refreshed: usize,
+    /// Tracked masks that the detection pass did not find again, dropped (on a detection
+    /// frame B(t) is the fresh segmentation, as in Alg. 1; a stale mask is not carried on).
+    pub retired: usize,
     /// Objects tracked after this frame.
     pub objects: usize,
 }
@@ -66,6 +69,8 @@ pub struct KeyframePolicy {
     lost: Vec<bool>,
     boxes: Vec<Detection>,
     segs: Vec<ObjectMask>,
+    /// Per tracked object: matched by this detection pass (reused buffer).
+    matched: Vec<bool>,
 }
 
 impl KeyframePolicy {
@@ -87,6 +92,7 @@ impl KeyframePolicy {
             lost: Vec::new(),
             boxes: Vec::new(),
             segs: Vec::new(),
+            matched: Vec::new(),
         })
     }
 
@@ -127,6 +133,8 @@ impl KeyframePolicy {
             detector.detect(frame, &mut self.boxes)?;
             segmenter.segment(frame, &self.boxes, &mut self.segs)?;
             let n_tracked = self.objects.len();
+            self.matched.clear();
+            self.matched.resize(n_tracked, false);
             for s in self.segs.drain(..) {
                 let mut best = (0.0, None);
                 for (j, o) in self.objects[..n_tracked].iter().enumerate() {
@@ -136,8 +144,9 @@ impl KeyframePolicy {
                     }
                 }
                 match best {
-                    (iou, Some(j)) if iou >= self.opts.new_object_iou => {
+                    (iou, Some(j)) if iou >= self.opts.new_object_iou && !self.matched[j] => {
                         self.objects[j] = s;
+                        self.matched[j] = true;
                         rep.refreshed += 1;
                     }
                     _ => {
@@ -146,6 +155,17 @@ impl KeyframePolicy {
                     }
                 }
             }
+            // Alg. 1: on a detection frame B(t) comes from d_det + s_seg; a tracked mask the
+            // detector no longer finds (the object left, or the mask drifted off it) is
+            // retired rather than carried on forever.
+            let mut j = 0;
+            let matched = &self.matched;
+            self.objects.retain(|_| {
+                let keep = j >= n_tracked || matched[j];
+                j += 1;
+                keep
+            });
+            rep.retired = self.matched.iter().filter(|&&m| !m).count();
             self.since_detect = Some(0);
         } else {
             self.since_detect = self.since_detect.map(|n| n + 1);

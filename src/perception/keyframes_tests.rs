@@ -230,6 +230,60 @@ fn iou_rule_adds_only_objects_below_0_8() {
     assert_eq!((reps[1].refreshed, reps[1].added), (1, 0));
 }
 
+#[test]
+fn a_tracked_mask_not_found_again_at_the_next_detection_is_retired() {
+    // Frame 0: A and B detected. Frame 3 (next detection, K = 3): only A is found again.
+    // The tracker keeps both in between (it never loses them), so without retirement B
+    // would be carried on for ever and B(t) would keep its pixels.
+    let objects = vec![
+        (0, vec![(10, 10, 10, 10), (40, 40, 10, 10)]),
+        (3, vec![(10, 10, 10, 10)]),
+    ];
+    let (_, reps, b) = run(
+        3,
+        5,
+        Script {
+            objects,
+            ..Default::default()
+        },
+    );
+    assert_eq!((reps[0].added, reps[0].objects), (2, 2));
+    assert_eq!(
+        (reps[2].retired, reps[2].objects),
+        (0, 2),
+        "kept while tracked"
+    );
+    assert_eq!(
+        (
+            reps[3].refreshed,
+            reps[3].added,
+            reps[3].retired,
+            reps[3].objects
+        ),
+        (1, 0, 1, 1)
+    );
+    assert_eq!(reps[4].objects, 1);
+    // B(t) at the last frame is A alone.
+    assert_eq!(core::count_non_zero(&b).unwrap(), 100);
+    // Two fresh masks that both overlap one tracked mask: only one refreshes it.
+    let objects = vec![
+        (0, vec![(10, 10, 10, 10)]),
+        (1, vec![(10, 10, 10, 10), (10, 11, 10, 10)]),
+    ];
+    let (_, reps, _) = run(
+        1,
+        2,
+        Script {
+            objects,
+            ..Default::default()
+        },
+    );
+    assert_eq!(
+        (reps[1].refreshed, reps[1].added, reps[1].objects),
+        (1, 1, 2)
+    );
+}
+
 /// A textured square on a flat grey background at (x, y).
 fn blob_frame(index: u64, x: i32, y: i32, size: i32) -> Frame {
     let mut image =

@@ -238,6 +238,9 @@ impl Stage for PerceptionStage {
             if d.on_loss {
                 stats.count("alg1_redetect_on_loss", 1);
             }
+            if d.retired > 0 {
+                stats.count("alg1_masks_retired", d.retired as u64);
+            }
         }
         Ok(StageOutcome::Continue)
     }
@@ -398,10 +401,21 @@ impl SlamStage {
         ctx: crate::Context,
         camera: &crate::geometry::Camera,
     ) -> anyhow::Result<Self> {
-        let bc = match ctx {
+        let mut bc = match ctx {
             crate::Context::Intra => cfg.slam.intra.clone(),
             crate::Context::Extra => cfg.slam.extra.clone(),
         };
+        // Lock-step promises byte-identical outputs: a background BA applied "when ready"
+        // depends on thread timing, so in lock-step it is applied at a fixed frame instead.
+        if cfg.runtime.mode == crate::config::Mode::Lockstep
+            && bc.local_mapping == crate::slam::LocalMappingMode::WhenReady
+        {
+            tracing::info!(
+                "[slam.{}] local_mapping = \"when_ready\" runs as \"deterministic\" in lock-step mode",
+                ctx.name()
+            );
+            bc.local_mapping = crate::slam::LocalMappingMode::Deterministic;
+        }
         let branch = crate::slam::branch::SlamBranch::new(ctx.name(), ctx, camera.clone(), bc)?;
         Ok(SlamStage { branch, ctx })
     }

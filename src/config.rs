@@ -130,7 +130,9 @@ pub enum Backend {
 pub struct StagesConfig {
     /// Depth D(t): `auto`, `replay` (the drive's depth/), `onnx` (Depth Anything V2), `none`.
     pub depth: Backend,
-    /// Alg. 1 dynamic objects B(t): `auto`, `replay` (gt/labels), `none`.
+    /// Alg. 1 dynamic objects B(t): `auto`, `replay` (gt/labels), `onnx` (Grounding DINO +
+    /// SAM2; needs `[models] detector`, `detector_vocab`, `segment_encoder`,
+    /// `segment_decoder`), `none`.
     pub dynamic: Backend,
 }
 

@@ -9,8 +9,7 @@
 use opencv::core::{Mat, Size};
 use opencv::prelude::*;
 use opencv::{core, imgproc};
-use std::path::{Path, PathBuf};
-use std::sync::OnceLock;
+use std::path::Path;
 
 /// File name of the LPIPS model inside the models folder. Inputs: two `1×3×H×W` float RGB
 /// images in [−1, 1]; output: the distance (any shape, averaged).
@@ -44,31 +43,10 @@ pub fn grey_f64(img: &Mat, grey: &mut Mat, out: &mut Vec<f64>) -> Result<(usize,
     Ok((src.cols() as usize, src.rows() as usize))
 }
 
-static ORT_ENV: OnceLock<Result<ort::environment::Environment, String>> = OnceLock::new();
-
 /// An LPIPS network in ONNX Runtime.
 pub struct Lpips {
     session: ort::session::Session,
     side: (usize, usize),
-}
-
-/// Candidate locations of `libonnxruntime.so` when none is given: `ORT_DYLIB_PATH`, then the
-/// onnxruntime wheel of the project's `.venv` (scripts/setup installs it there).
-pub fn default_ort_dylib() -> Option<PathBuf> {
-    if let Some(p) = std::env::var_os("ORT_DYLIB_PATH")
-        .map(PathBuf::from)
-        .filter(|p| p.is_file())
-    {
-        return Some(p);
-    }
-    let capi = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join(".venv/lib/python3.11/site-packages/onnxruntime/capi");
-    let rd = std::fs::read_dir(&capi).ok()?;
-    rd.flatten().map(|e| e.path()).find(|p| {
-        p.file_name()
-            .and_then(|n| n.to_str())
-            .is_some_and(|n| n.starts_with("libonnxruntime.so."))
-    })
 }
 
 impl Lpips {
@@ -81,18 +59,14 @@ impl Lpips {
                 model.display()
             ));
         }
-        let env = ORT_ENV.get_or_init(|| {
-            let lib = dylib.map(Path::to_path_buf).or_else(default_ort_dylib).ok_or_else(|| {
-                "no ONNX Runtime library: pass --ort-dylib or set ORT_DYLIB_PATH to libonnxruntime.so".to_string()
-            })?;
-            ort::init_from(&lib)
-                .map_err(|e| format!("{}: {e}", lib.display()))?
-                .with_name("seer-var-eval")
-                .build()
-                .map_err(|e| format!("ONNX Runtime environment: {e}"))
-        });
-        let env = env.as_ref().map_err(Clone::clone)?;
-        let session = ort::session::Session::builder(env)
+        // One ONNX Runtime environment per process (ORT allows no second one): the models
+        // room owns it, and its library search (config, ORT_DYLIB_PATH, .venv) is reused.
+        let cfg = crate::models::ModelsConfig {
+            ort_library: dylib.map(Path::to_path_buf),
+            ..Default::default()
+        };
+        let env = crate::models::session::environment(&cfg).map_err(|e| format!("{e:#}"))?;
+        let session = ort::session::Session::builder(&env)
             .and_then(|mut b| b.commit_from_file(&model))
             .map_err(|e| format!("{}: {e}", model.display()))?;
         if session.inputs().len() != 2 {
@@ -166,7 +140,7 @@ mod tests {
 
     #[test]
     fn lpips_runs_an_onnx_model_with_two_image_inputs() {
-        let Some(lib) = default_ort_dylib() else {
+        let Ok(lib) = crate::models::session::find_library(&Default::default()) else {
             eprintln!("skipped: no libonnxruntime.so (set ORT_DYLIB_PATH or run scripts/setup)");
             return;
         };

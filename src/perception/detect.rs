@@ -96,6 +96,21 @@ pub(crate) fn dynamic_components(
     Ok(Some(Components { labels, objects }))
 }
 
+/// Intersection over union of two pixel boxes `[x0, y0, x1, y1]` (a [`Detection`]'s
+/// `bbox`); 0 when both are empty.
+pub fn box_iou(a: [i32; 4], b: [i32; 4]) -> f64 {
+    let iw = (a[2].min(b[2]) - a[0].max(b[0])).max(0) as f64;
+    let ih = (a[3].min(b[3]) - a[1].max(b[1])).max(0) as f64;
+    let area = |r: [i32; 4]| ((r[2] - r[0]).max(0) * (r[3] - r[1]).max(0)) as f64;
+    let inter = iw * ih;
+    let union = area(a) + area(b) - inter;
+    if union > 0.0 {
+        inter / union
+    } else {
+        0.0
+    }
+}
+
 /// Replay detector: one box per connected component of the dynamic pixels of the frame's
 /// `gt/labels` (score 1, label "dynamic"); none when the frame has no labels file.
 pub struct ReplayDetector {

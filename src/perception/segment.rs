@@ -3,7 +3,7 @@
 //! and the model-free [`LkMaskTracker`] ([`super::lk_tracker`]); SAM2 on ONNX Runtime is
 //! `crate::models::alg1::{Sam2Segmenter, Sam2Tracker}` (`[stages] dynamic = "onnx"`).
 
-use super::detect::{dynamic_components, Detection};
+use super::detect::{box_iou, dynamic_components, Detection};
 use crate::capture::replay::ReplaySequence;
 use crate::capture::Frame;
 use opencv::core::{self, Mat, Scalar};
@@ -57,19 +57,6 @@ impl ReplaySegmenter {
     /// A replay segmenter over an opened drive.
     pub fn new(seq: ReplaySequence) -> ReplaySegmenter {
         ReplaySegmenter { seq }
-    }
-}
-
-fn box_iou(a: [i32; 4], b: [i32; 4]) -> f64 {
-    let iw = (a[2].min(b[2]) - a[0].max(b[0])).max(0) as f64;
-    let ih = (a[3].min(b[3]) - a[1].max(b[1])).max(0) as f64;
-    let area = |r: [i32; 4]| ((r[2] - r[0]).max(0) * (r[3] - r[1]).max(0)) as f64;
-    let inter = iw * ih;
-    let union = area(a) + area(b) - inter;
-    if union > 0.0 {
-        inter / union
-    } else {
-        0.0
     }
 }
 

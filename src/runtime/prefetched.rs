@@ -11,7 +11,7 @@
 
 use crate::capture::Frame;
 use crate::perception::depth::{DepthEstimator, DepthMap};
-use crate::perception::detect::{Detection, Detector, GT_LABEL_DYNAMIC, MIN_OBJECT_PX};
+use crate::perception::detect::{box_iou, Detection, Detector, GT_LABEL_DYNAMIC, MIN_OBJECT_PX};
 use crate::perception::segment::{ObjectMask, Segmenter};
 use opencv::core::{self, Mat, Scalar};
 use opencv::imgproc;
@@ -256,19 +256,6 @@ impl PrefetchedSegmenter {
     /// A segmenter reading `slot`.
     pub fn new(slot: SharedLabels) -> Self {
         PrefetchedSegmenter { slot }
-    }
-}
-
-fn box_iou(a: [i32; 4], b: [i32; 4]) -> f64 {
-    let iw = (a[2].min(b[2]) - a[0].max(b[0])).max(0) as f64;
-    let ih = (a[3].min(b[3]) - a[1].max(b[1])).max(0) as f64;
-    let area = |r: [i32; 4]| ((r[2] - r[0]).max(0) * (r[3] - r[1]).max(0)) as f64;
-    let inter = iw * ih;
-    let union = area(a) + area(b) - inter;
-    if union > 0.0 {
-        inter / union
-    } else {
-        0.0
     }
 }
 

@@ -9,7 +9,6 @@ use super::map::{KfId, Map, MpId};
 use super::matcher::{search_from_last, search_keyframe, search_local, Candidate};
 use super::optimizer::{optimize_pose, PoseObs};
 use nalgebra::Point2;
-use std::collections::BTreeSet;
 
 /// Window (px at level 0) when projecting the last frame's points (ORB-SLAM monocular: 15).
 const LAST_FRAME_RADIUS: f64 = 15.0;
@@ -57,6 +56,12 @@ pub struct Scratch {
     pub local_kfs: Vec<KfId>,
     /// Local points.
     pub local_mps: Vec<MpId>,
+    /// Observing keyframe of each matched point (with repeats), sorted to count votes.
+    pub kf_votes: Vec<KfId>,
+    /// Local keyframes already taken (membership only; order comes from `local_kfs`).
+    pub kf_taken: std::collections::HashSet<KfId>,
+    /// Points already matched in the current frame, sorted and unique.
+    pub matched: Vec<MpId>,
 }
 
 impl SlamBranch {
@@ -173,9 +178,12 @@ impl SlamBranch {
         self.update_local_map();
         let s = &mut self.scratch;
         s.cands.clear();
-        let matched: BTreeSet<MpId> = self.cur.points.iter().flatten().copied().collect();
+        s.matched.clear();
+        s.matched.extend(self.cur.points.iter().flatten().copied());
+        s.matched.sort_unstable();
+        s.matched.dedup();
         for mp in &s.local_mps {
-            if matched.contains(mp) {
+            if s.matched.binary_search(mp).is_ok() {
                 continue;
             }
             let Some(p) = self.map.points.get_mut(mp) else {
@@ -193,7 +201,7 @@ impl SlamBranch {
                 });
             }
         }
-        for mp in &matched {
+        for mp in &s.matched {
             if let Some(p) = self.map.points.get_mut(mp) {
                 p.visible += 1;
             }
@@ -245,43 +253,54 @@ impl SlamBranch {
     /// Local keyframes: observers of the current matches plus their best covisibles; the
     /// reference keyframe becomes the one sharing most points. Local points: theirs.
     fn update_local_map(&mut self) {
-        let mut counts: std::collections::BTreeMap<KfId, u32> = std::collections::BTreeMap::new();
+        // Every buffer is scratch reused across frames (no allocation after warm-up); the
+        // sort + run-length count visits keyframes in id order, as a BTreeMap would, so the
+        // window and the reference keyframe are deterministic.
+        let s = &mut self.scratch;
+        s.kf_votes.clear();
         for mp in self.cur.points.iter().flatten() {
             if let Some(p) = self.map.points.get(mp) {
-                for kf in p.obs.keys() {
-                    *counts.entry(*kf).or_insert(0) += 1;
-                }
+                s.kf_votes.extend(p.obs.keys().copied());
             }
         }
-        if counts.is_empty() {
+        if s.kf_votes.is_empty() {
             // No matches yet (prediction fallback): the reference keyframe seeds the window.
             if let Some(kf) = self.ref_kf.filter(|k| self.map.keyframes.contains_key(k)) {
-                counts.insert(kf, 1);
+                s.kf_votes.push(kf);
             }
         }
-        let s = &mut self.scratch;
+        s.kf_votes.sort_unstable();
         s.local_kfs.clear();
+        s.kf_taken.clear();
         let mut best: Option<(u32, KfId)> = None;
-        for (&kf, &c) in &counts {
+        let mut i = 0;
+        while i < s.kf_votes.len() {
+            let kf = s.kf_votes[i];
+            let mut j = i;
+            while j < s.kf_votes.len() && s.kf_votes[j] == kf {
+                j += 1;
+            }
+            let c = (j - i) as u32;
             if best.is_none_or(|b| c > b.0) {
                 best = Some((c, kf));
             }
             s.local_kfs.push(kf);
+            s.kf_taken.insert(kf);
+            i = j;
         }
-        let first: Vec<KfId> = s.local_kfs.clone();
-        let mut set: BTreeSet<KfId> = first.iter().copied().collect();
-        for kf in first {
-            if set.len() >= MAX_LOCAL_KFS {
+        let n_first = s.local_kfs.len();
+        for f in 0..n_first {
+            if s.kf_taken.len() >= MAX_LOCAL_KFS {
                 break;
             }
-            if let Some(k) = self.map.keyframes.get(&kf) {
+            if let Some(k) = self.map.keyframes.get(&s.local_kfs[f]) {
                 for n in k.best_covisible(LOCAL_NEIGHBOURS) {
-                    if set.insert(n) {
+                    if s.kf_taken.insert(n) {
                         s.local_kfs.push(n);
                     }
                 }
                 if let Some(p) = k.parent {
-                    if set.insert(p) {
+                    if s.kf_taken.insert(p) {
                         s.local_kfs.push(p);
                     }
                 }
@@ -290,14 +309,15 @@ impl SlamBranch {
         if let Some((_, kf)) = best {
             self.ref_kf = Some(kf);
         }
-        let mut mps: BTreeSet<MpId> = BTreeSet::new();
+        s.local_mps.clear();
         for kf in &s.local_kfs {
             if let Some(k) = self.map.keyframes.get(kf) {
-                mps.extend(k.points.iter().flatten().copied());
+                s.local_mps.extend(k.points.iter().flatten().copied());
             }
         }
-        s.local_mps.clear();
-        s.local_mps.extend(mps);
+        // Sorted and unique, as the BTreeSet it replaces gave them.
+        s.local_mps.sort_unstable();
+        s.local_mps.dedup();
     }
 
     /// After a good pose: velocity, keyframe decision, local mapping.

@@ -51,6 +51,7 @@ fn bench_masked_orb_allocations() {
 #[test]
 #[ignore = "timing measurement (release only); figures in issue 4's note"]
 fn bench_alg2_1408() {
+    seer_var::features::bench::one_opencv_thread().expect("one OpenCV thread");
     let b = seer_var::perception::bench::bench_split(1408, 30).expect("bench runs");
     println!(
         "alg2 split 1408²: {:.3} ms median; quantise (depth stage): {:.3} ms median",
@@ -61,6 +62,7 @@ fn bench_alg2_1408() {
 #[test]
 #[ignore = "timing measurement (release only); figures in issue 4's note"]
 fn bench_masked_orb_1408() {
+    seer_var::features::bench::one_opencv_thread().expect("one OpenCV thread");
     let b = seer_var::features::bench::bench_extract(1408, 2000, 15).expect("bench runs");
     println!(
         "masked ORB 1408², both contexts, {} features: {:.2} ms median, {:.2} ms min",
@@ -71,6 +73,7 @@ fn bench_masked_orb_1408() {
 #[test]
 #[ignore = "timing measurement (release only); figures in issue 4's note"]
 fn bench_masked_orb_480() {
+    seer_var::features::bench::one_opencv_thread().expect("one OpenCV thread");
     let b = seer_var::features::bench::bench_extract(480, 1000, 30).expect("bench runs");
     println!(
         "masked ORB 480², both contexts, {} features: {:.2} ms median, {:.2} ms min",
@@ -81,6 +84,7 @@ fn bench_masked_orb_480() {
 #[test]
 #[ignore = "timing measurement (release only); figures in issue 4's note"]
 fn bench_masked_orb_synth_1408() {
+    seer_var::features::bench::one_opencv_thread().expect("one OpenCV thread");
     use opencv::core::{self, Mat, Scalar};
     use opencv::imgproc;
     let dir = tempfile::tempdir().expect("temp dir");
@@ -121,6 +125,7 @@ fn bench_masked_orb_synth_1408() {
 #[test]
 #[ignore = "timing measurement (release only)"]
 fn bench_fast_1408() {
+    seer_var::features::bench::one_opencv_thread().expect("one OpenCV thread");
     let (a, b, n, m) = seer_var::features::bench::bench_fast(1408, 5).expect("bench runs");
     println!("FAST-20 level 0 1408²: ours {a:.2} ms ({n} corners), OpenCV {b:.2} ms ({m} corners)");
 }

@@ -52,7 +52,7 @@ pub fn test_frame(size: i32) -> opencv::Result<(Mat, Mat, Mat)> {
 }
 
 /// Times [`OrbExtractor::extract_contexts`] on a `size²` test frame ([`test_frame`]) with
-/// `total` features split evenly, `iters` times, on one OpenCV thread.
+/// `total` features split evenly, `iters` times, on the caller's OpenCV threads (benches: one).
 pub fn bench_extract(size: i32, total: usize, iters: usize) -> anyhow::Result<BenchFigure> {
     let (gray, intra, extra) = test_frame(size)?;
     bench_extract_on(&gray, &intra, &extra, total, iters)
@@ -69,6 +69,17 @@ pub fn bench_extract_on(
     bench_extract_with(gray, intra, extra, total, iters, &OrbOptions::default())
 }
 
+/// Puts OpenCV on one thread for the timing benches, once per process (`benches/`
+/// only). Never call it from a unit test: changing OpenCV's thread count while another test
+/// thread runs an OpenCV parallel loop crashed TBB (a segfault in libtbb, seen once in the
+/// suite), so the bench functions themselves leave the thread count alone.
+pub fn one_opencv_thread() -> anyhow::Result<()> {
+    static DONE: std::sync::OnceLock<Result<(), String>> = std::sync::OnceLock::new();
+    DONE.get_or_init(|| core::set_num_threads(1).map_err(|e| e.to_string()))
+        .clone()
+        .map_err(anyhow::Error::msg)
+}
+
 /// Times [`OrbExtractor::extract_contexts`] with given options.
 pub fn bench_extract_with(
     gray: &Mat,
@@ -78,8 +89,6 @@ pub fn bench_extract_with(
     iters: usize,
     opts: &OrbOptions,
 ) -> anyhow::Result<BenchFigure> {
-    let threads = core::get_num_threads()?;
-    core::set_num_threads(1)?;
     let mut ex = OrbExtractor::new(opts)?;
     let mut out = [Features::default(), Features::default()];
     let mut times = Vec::with_capacity(iters);
@@ -90,7 +99,6 @@ pub fn bench_extract_with(
         ex.extract_contexts(gray, [intra, extra], budgets, &mut out)?;
         times.push(t.elapsed().as_secs_f64() * 1e3);
     }
-    core::set_num_threads(threads)?;
     times.sort_by(f64::total_cmp);
     Ok(BenchFigure {
         median_ms: times[times.len() / 2],
@@ -100,13 +108,11 @@ pub fn bench_extract_with(
 }
 
 /// Times FAST-20 with suppression on the level-0 `size²` test frame: (ours ms, OpenCV ms,
-/// our corners, OpenCV corners), one OpenCV thread.
+/// our corners, OpenCV corners), on the caller's OpenCV threads (benches: one).
 pub fn bench_fast(size: i32, iters: usize) -> anyhow::Result<(f64, f64, usize, usize)> {
     use opencv::core::{KeyPoint, Vector};
     let (gray, _, _) = test_frame(size)?;
     let full = Mat::new_rows_cols_with_default(size, size, core::CV_8UC1, Scalar::all(255.0))?;
-    let threads = core::get_num_threads()?;
-    core::set_num_threads(1)?;
     let mut fast = super::fast::Fast::default();
     let (img, m) = (super::pyramid::plane(&gray)?, super::pyramid::plane(&full)?);
     let mut n = 0;
@@ -122,6 +128,5 @@ pub fn bench_fast(size: i32, iters: usize) -> anyhow::Result<(f64, f64, usize, u
         opencv::features2d::fast(&gray, &mut kps, 20, true)?;
     }
     let theirs = t.elapsed().as_secs_f64() * 1e3 / iters as f64;
-    core::set_num_threads(threads)?;
     Ok((ours, theirs, n, kps.len()))
 }

@@ -61,10 +61,8 @@ pub fn test_depth(size: i32) -> opencv::Result<(DepthMap, Mat)> {
     ))
 }
 
-/// Times quantisation and Alg. 2 on a `size²` frame, `iters` times, one OpenCV thread.
+/// Times quantisation and Alg. 2 on a `size²` frame, `iters` times, on the caller's OpenCV threads (benches: one).
 pub fn bench_split(size: i32, iters: usize) -> anyhow::Result<SplitBench> {
-    let threads = core::get_num_threads()?;
-    core::set_num_threads(1)?;
     let (d, dynm) = test_depth(size)?;
     let quant = DepthQuantizer::new(DepthBinning::default()).map_err(anyhow::Error::msg)?;
     let mut q = QuantizedDepth::default();
@@ -85,7 +83,6 @@ pub fn bench_split(size: i32, iters: usize) -> anyhow::Result<SplitBench> {
         splitter.split_quantized(&q, &dynm, &mut out)?;
         ts.push(t.elapsed().as_secs_f64() * 1e3);
     }
-    core::set_num_threads(threads)?;
     Ok(SplitBench {
         split_median_ms: median(ts),
         quantize_median_ms: median(tq),

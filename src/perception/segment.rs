@@ -60,6 +60,32 @@ impl ReplaySegmenter {
     }
 }
 
+/// The replay s_seg: for each box, the connected component of `labels` (ids, with their
+/// boxes in `objects`) that it overlaps best by box IoU, as a mask appended to `out`; boxes
+/// that overlap none are skipped. Shared by the file-reading and the prefetched segmenters.
+pub fn masks_for_boxes(
+    labels: &Mat,
+    objects: &[(i32, [i32; 4])],
+    boxes: &[Detection],
+    out: &mut Vec<ObjectMask>,
+) -> anyhow::Result<()> {
+    for b in boxes {
+        let best = objects
+            .iter()
+            .map(|&(id, r)| (box_iou(r, b.bbox), id))
+            .max_by(|x, y| x.0.total_cmp(&y.0));
+        let Some((iou, id)) = best else { continue };
+        if iou <= 0.0 {
+            continue;
+        }
+        let mut mask = Mat::default();
+        core::compare(labels, &Scalar::all(f64::from(id)), &mut mask, core::CMP_EQ)?;
+        let area = core::count_non_zero(&mask)? as usize;
+        out.push(ObjectMask { mask, area });
+    }
+    Ok(())
+}
+
 impl Segmenter for ReplaySegmenter {
     fn name(&self) -> &str {
         "replay"
@@ -74,26 +100,6 @@ impl Segmenter for ReplaySegmenter {
         let Some(c) = dynamic_components(&self.seq, frame)? else {
             return Ok(());
         };
-        for b in boxes {
-            let best = c
-                .objects
-                .iter()
-                .map(|&(id, r)| (box_iou(r, b.bbox), id))
-                .max_by(|x, y| x.0.total_cmp(&y.0));
-            let Some((iou, id)) = best else { continue };
-            if iou <= 0.0 {
-                continue;
-            }
-            let mut mask = Mat::default();
-            core::compare(
-                &c.labels,
-                &Scalar::all(f64::from(id)),
-                &mut mask,
-                core::CMP_EQ,
-            )?;
-            let area = core::count_non_zero(&mask)? as usize;
-            out.push(ObjectMask { mask, area });
-        }
-        Ok(())
+        masks_for_boxes(&c.labels, &c.objects, boxes, out)
     }
 }

@@ -11,8 +11,8 @@
 
 use crate::capture::Frame;
 use crate::perception::depth::{DepthEstimator, DepthMap};
-use crate::perception::detect::{box_iou, Detection, Detector, GT_LABEL_DYNAMIC, MIN_OBJECT_PX};
-use crate::perception::segment::{ObjectMask, Segmenter};
+use crate::perception::detect::{Detection, Detector, GT_LABEL_DYNAMIC, MIN_OBJECT_PX};
+use crate::perception::segment::{masks_for_boxes, ObjectMask, Segmenter};
 use opencv::core::{self, Mat, Scalar};
 use opencv::imgproc;
 use opencv::prelude::*;
@@ -274,27 +274,7 @@ impl Segmenter for PrefetchedSegmenter {
         if !s.components(frame.image.cols(), frame.image.rows())? {
             return Ok(());
         }
-        for b in boxes {
-            let best = s
-                .objects
-                .iter()
-                .map(|&(id, r)| (box_iou(r, b.bbox), id))
-                .max_by(|x, y| x.0.total_cmp(&y.0));
-            let Some((iou, id)) = best else { continue };
-            if iou <= 0.0 {
-                continue;
-            }
-            let mut mask = Mat::default();
-            core::compare(
-                &s.comp,
-                &Scalar::all(f64::from(id)),
-                &mut mask,
-                core::CMP_EQ,
-            )?;
-            let area = core::count_non_zero(&mask)? as usize;
-            out.push(ObjectMask { mask, area });
-        }
-        Ok(())
+        masks_for_boxes(&s.comp, &s.objects, boxes, out)
     }
 }
 

@@ -325,7 +325,23 @@ fn ground_truth_run_scores_zero_and_rotation_error_grows_as_predicted() {
     });
     let run2 = tmp.path().join("run_rot");
     write_run(&run2, &perturbed, &traj(gt_extra));
+    // The online poses (what the renderer used) are the ground truth here: they are scored
+    // apart, in `online`.
+    traj(gt_intra)
+        .write_tum(&run2.join("intra.online.tum"))
+        .unwrap();
     let r2 = evaluate(&seq, &run2, &run2.join("eval"), &opts()).unwrap();
+    assert!(
+        r.get("online").is_none(),
+        "no online trajectories, no section"
+    );
+    assert!(num(&r2, "/online/intra/rot_rmse_deg") < 1e-6);
+    assert!(num(&r2, "/online/markers_by_branch/intra/reproj_mean_px_1408") < 0.05);
+    assert!(
+        r2["online"]["extra"]["coverage"].is_null(),
+        "{:#}",
+        r2["online"]
+    );
     // Geometry: corner X_j, seen at t_i, lands at π((T_0)⁻¹ T_i R_δ (T_i)⁻¹ M X_j) instead of
     // π((T_0)⁻¹ M X_j).
     let cam = camera();

@@ -11,7 +11,13 @@ fn tracking_holds_and_lockstep_is_deterministic() {
     drive(&dir.join("drive"), "urban", frames, 320);
     let a = run(&dir.join("drive"), &dir.join("a"), "");
     let b = run(&dir.join("drive"), &dir.join("b"), "");
-    for f in ["intra.tum", "extra.tum", "overlays.jsonl"] {
+    for f in [
+        "intra.tum",
+        "extra.tum",
+        "intra.online.tum",
+        "extra.online.tum",
+        "overlays.jsonl",
+    ] {
         let x = std::fs::read(dir.join("a").join(f)).unwrap();
         let y = std::fs::read(dir.join("b").join(f)).unwrap();
         assert!(x == y, "{f} differs between two lock-step runs");

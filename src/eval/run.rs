@@ -74,7 +74,11 @@ pub(super) fn bar(opts: &EvalOptions, len: usize, what: &str) -> ProgressBar {
 }
 
 fn read_run_traj(run: &Path, ctx: Context) -> Result<Trajectory, String> {
-    let p = run.join(format!("{}.tum", ctx.name()));
+    read_run_traj_named(run, ctx, &format!("{}.tum", ctx.name()))
+}
+
+fn read_run_traj_named(run: &Path, ctx: Context, name: &str) -> Result<Trajectory, String> {
+    let p = run.join(name);
     if !p.is_file() {
         return Err(format!(
             "{}: missing (the run wrote no {} poses)",
@@ -160,7 +164,9 @@ pub fn evaluate(seq: &Path, run: &Path, out: &Path, opts: &EvalOptions) -> anyho
         gts.insert(ctx, gt);
     }
 
-    let marker_errs = markers_section(&sq, &trajs, &branches, opts, &mut rep);
+    let detections = detect_markers(&sq, opts);
+    let marker_errs = markers_section(&sq, &detections, &trajs, &branches, opts, &mut rep);
+    online_section(&sq, run, &frame_t, &gts, &detections, opts, &mut rep);
     sections::split_section(&sq, run, opts, &mut rep);
     let audit = sections::overlays_section(
         &sq,
@@ -176,6 +182,56 @@ pub fn evaluate(seq: &Path, run: &Path, out: &Path, opts: &EvalOptions) -> anyho
     }
     insert_stats(&mut rep, stats);
     write_report(out, Value::Object(rep))
+}
+
+/// `online`: the same trajectory metrics and marker errors for the poses each branch had at
+/// each frame's time (`{intra,extra}.online.tum`, what the renderer anchored overlays with),
+/// beside the top-level ones for the trajectory on the final map (`{intra,extra}.tum`).
+/// Absent when the run wrote no online trajectories (runs before they existed).
+fn online_section(
+    sq: &ReplaySequence,
+    run: &Path,
+    frame_t: &[f64],
+    gts: &BTreeMap<Context, Result<Trajectory, String>>,
+    det: &Result<MarkerDetections, String>,
+    opts: &EvalOptions,
+    rep: &mut Map<String, Value>,
+) {
+    if !Context::ALL
+        .iter()
+        .any(|c| run.join(format!("{}.online.tum", c.name())).is_file())
+    {
+        return;
+    }
+    let mut o = Map::new();
+    let mut trajs = BTreeMap::new();
+    let mut branches = BTreeMap::new();
+    for ctx in Context::ALL {
+        let est = read_run_traj_named(run, ctx, &format!("{}.online.tum", ctx.name()));
+        let gt = match gts.get(&ctx) {
+            Some(Ok(g)) => Ok(g),
+            Some(Err(e)) => Err(e.clone()),
+            None => Err("internal: no ground truth entry".to_string()),
+        };
+        let m = branch_metrics(
+            frame_t,
+            gt,
+            est.as_ref().map_err(Clone::clone),
+            opts.t_max_diff_s,
+            opts.rpe_delta,
+        );
+        o.insert(ctx.name().into(), branch_json(&m));
+        branches.insert(ctx, m);
+        trajs.insert(ctx, est);
+    }
+    let mut scratch = Map::new();
+    markers_section(sq, det, &trajs, &branches, opts, &mut scratch);
+    for k in ["markers_by_branch", "markers_why"] {
+        if let Some(v) = scratch.remove(k) {
+            o.insert(k.into(), v);
+        }
+    }
+    rep.insert("online".into(), Value::Object(o));
 }
 
 fn insert_stats(rep: &mut Map<String, Value>, stats: Result<Value, String>) {
@@ -197,34 +253,25 @@ fn write_report(out: &Path, report: Value) -> anyhow::Result<Value> {
     Ok(report)
 }
 
-/// Marker reprojection errors; returns the corner errors per branch (for the box plot).
-fn markers_section(
-    sq: &ReplaySequence,
-    trajs: &BTreeMap<Context, Result<Trajectory, String>>,
-    branches: &BTreeMap<Context, BranchMetrics>,
-    opts: &EvalOptions,
-    rep: &mut Map<String, Value>,
-) -> BTreeMap<Context, Vec<f64>> {
-    let mut per_branch: BTreeMap<Context, Vec<f64>> = BTreeMap::new();
+/// The ArUco detections of a drive's listed markers, made once and scored against each
+/// trajectory set (the final-map one and the online one).
+struct MarkerDetections {
+    specs: Vec<crate::capture::replay::MarkerSpec>,
+    /// Per dictionary: why its detector could not be made, if so.
+    detector_errors: BTreeMap<String, String>,
+    obs: BTreeMap<(String, i32), Vec<MarkerObs>>,
+    unreadable: Vec<String>,
+}
+
+/// Detects every listed marker in every frame; `Err` says why no marker can be scored.
+fn detect_markers(sq: &ReplaySequence, opts: &EvalOptions) -> Result<MarkerDetections, String> {
     // Validated when the drive was opened, so this only fails if the file changed since.
-    let specs = match sq.markers() {
-        Ok(s) => s,
-        Err(e) => {
-            rep.insert("markers".into(), json!([]));
-            rep.insert("markers_why".into(), json!(e.to_string()));
-            return per_branch;
-        }
-    };
+    let specs = sq.markers().map_err(|e| e.to_string())?;
     if specs.is_empty() {
-        rep.insert("markers".into(), json!([]));
-        rep.insert(
-            "markers_why".into(),
-            json!(format!(
-                "{}/gt/markers.toml: missing or lists no markers",
-                sq.dir.display()
-            )),
-        );
-        return per_branch;
+        return Err(format!(
+            "{}/gt/markers.toml: missing or lists no markers",
+            sq.dir.display()
+        ));
     }
     let mut detectors: BTreeMap<String, Result<MarkerDetector, String>> = BTreeMap::new();
     for s in &specs {
@@ -263,9 +310,41 @@ fn markers_section(
         }
     }
     pb.finish_and_clear();
+    let detector_errors = detectors
+        .into_iter()
+        .filter_map(|(k, d)| d.err().map(|e| (k, e)))
+        .collect();
+    Ok(MarkerDetections {
+        specs,
+        detector_errors,
+        obs,
+        unreadable,
+    })
+}
+
+/// Marker reprojection errors of the trajectories `trajs` (`markers`, `markers_by_branch`
+/// in `rep`); returns the corner errors per branch (for the box plot).
+fn markers_section(
+    sq: &ReplaySequence,
+    det: &Result<MarkerDetections, String>,
+    trajs: &BTreeMap<Context, Result<Trajectory, String>>,
+    branches: &BTreeMap<Context, BranchMetrics>,
+    opts: &EvalOptions,
+    rep: &mut Map<String, Value>,
+) -> BTreeMap<Context, Vec<f64>> {
+    let mut per_branch: BTreeMap<Context, Vec<f64>> = BTreeMap::new();
+    let det = match det {
+        Ok(d) => d,
+        Err(why) => {
+            rep.insert("markers".into(), json!([]));
+            rep.insert("markers_why".into(), json!(why));
+            return per_branch;
+        }
+    };
+    let (specs, obs, unreadable) = (&det.specs, &det.obs, &det.unreadable);
     let width = sq.meta.width as f64;
     let mut list = Vec::new();
-    for s in &specs {
+    for s in specs {
         let mut o = Map::new();
         o.insert("id".into(), json!(s.id));
         o.insert("frame".into(), json!(s.frame.name()));
@@ -280,8 +359,8 @@ fn markers_section(
             _ => 1.0,
         };
         let res: Result<MarkerErrors, String> =
-            match (detectors.get(&s.dictionary), trajs.get(&s.frame)) {
-                (Some(Err(e)), _) => Err(e.clone()),
+            match (det.detector_errors.get(&s.dictionary), trajs.get(&s.frame)) {
+                (Some(e), _) => Err(e.clone()),
                 (_, Some(Err(e))) => Err(e.clone()),
                 (_, Some(Ok(t))) => {
                     markers::reprojection_errors(&sq.camera, s, seen, t, scale, opts.t_max_diff_s)

@@ -21,24 +21,31 @@ use std::sync::Arc;
 /// A named group of stages (one thread).
 pub type Group = (&'static str, Vec<Box<dyn Stage>>);
 
-/// Collects each branch's poses and states; writes `intra.tum` / `extra.tum` at the end and
-/// counts frames per state in stats.json `branches`.
+/// Collects each branch's poses as computed at each frame's time (what the renderer used) and
+/// its states; writes `intra.online.tum` / `extra.online.tum` at the end and counts frames per
+/// state in stats.json `branches`. `intra.tum` / `extra.tum`, the trajectory on the final map,
+/// come from the branch itself ([`SlamStage`]); for a branch that is off, this stage writes
+/// its (empty) `*.tum`.
 pub struct TrajectoryStage {
     out: PathBuf,
+    /// Which branches run a tracker (whole-frame mode turns the cabin's off).
+    tracked: [bool; 2],
     traj: [Trajectory; 2],
     counts: [BranchCounts; 2],
     last_map: [Option<u32>; 2],
 }
 
 impl TrajectoryStage {
-    /// Writes into `out`; `capacity` frames are reserved up front.
-    pub fn new(out: &Path, capacity: usize) -> Self {
+    /// Writes into `out`; `capacity` frames are reserved up front; `tracked[i]` tells whether
+    /// branch `i` ([`Context::index`]) runs a tracker that writes its own `*.tum`.
+    pub fn new(out: &Path, capacity: usize, tracked: [bool; 2]) -> Self {
         let mk = || Trajectory {
             stamps: Vec::with_capacity(capacity),
             poses: Vec::with_capacity(capacity),
         };
         TrajectoryStage {
             out: out.to_path_buf(),
+            tracked,
             traj: [mk(), mk()],
             counts: Default::default(),
             last_map: [None; 2],
@@ -79,10 +86,16 @@ impl Stage for TrajectoryStage {
     fn finish(&mut self, stats: &mut RunStats) -> anyhow::Result<()> {
         for ctx in Context::ALL {
             let i = ctx.index();
-            let p = self.out.join(format!("{}.tum", ctx.name()));
-            self.traj[i]
-                .write_tum(&p)
-                .with_context(|| format!("writing {}", p.display()))?;
+            let mut names = vec![format!("{}.online.tum", ctx.name())];
+            if !self.tracked[i] {
+                names.push(format!("{}.tum", ctx.name()));
+            }
+            for name in names {
+                let p = self.out.join(name);
+                self.traj[i]
+                    .write_tum(&p)
+                    .with_context(|| format!("writing {}", p.display()))?;
+            }
             stats
                 .branches
                 .insert(ctx.name().to_string(), self.counts[i].clone());
@@ -261,9 +274,19 @@ pub fn build_stages(
     let mut tracking: Vec<Box<dyn Stage>> = Vec::new();
     if !whole_frame {
         // Whole-frame mode (`[slam] whole_frame`): the intra branch is off.
-        tracking.push(Box::new(SlamStage::new(cfg, Context::Intra, &info.camera)?));
+        tracking.push(Box::new(SlamStage::new(
+            cfg,
+            Context::Intra,
+            &info.camera,
+            out,
+        )?));
     }
-    tracking.push(Box::new(SlamStage::new(cfg, Context::Extra, &info.camera)?));
+    tracking.push(Box::new(SlamStage::new(
+        cfg,
+        Context::Extra,
+        &info.camera,
+        out,
+    )?));
     if cfg.debug.inject_delay_ms > 0.0 {
         tracking.push(Box::new(DelayStage {
             delay: std::time::Duration::from_secs_f64(cfg.debug.inject_delay_ms / 1000.0),
@@ -273,7 +296,11 @@ pub fn build_stages(
     }
     let output: Vec<Box<dyn Stage>> = vec![
         Box::new(OverlayStage::new(cfg, &info.camera, info.fps, out, ladder)?),
-        Box::new(TrajectoryStage::new(out, info.len_hint)),
+        Box::new(TrajectoryStage::new(
+            out,
+            info.len_hint,
+            [!whole_frame, true],
+        )),
         Box::new(OverlayLogStage::create(out)?),
     ];
     let mut groups: Vec<Group> = vec![("perception", perception), ("features", features)];

@@ -400,14 +400,18 @@ impl Stage for LabelsStage {
 pub struct SlamStage {
     branch: crate::slam::branch::SlamBranch,
     ctx: crate::Context,
+    /// Where `{intra,extra}.tum` (the trajectory on the final map) is written at the end.
+    out: std::path::PathBuf,
 }
 
 impl SlamStage {
-    /// A branch for `ctx` with its `[slam.intra]` / `[slam.extra]` table.
+    /// A branch for `ctx` with its `[slam.intra]` / `[slam.extra]` table; its final-map
+    /// trajectory goes to `out/{intra,extra}.tum`.
     pub fn new(
         cfg: &Config,
         ctx: crate::Context,
         camera: &crate::geometry::Camera,
+        out: &std::path::Path,
     ) -> anyhow::Result<Self> {
         let mut bc = match ctx {
             crate::Context::Intra => cfg.slam.intra.clone(),
@@ -425,7 +429,11 @@ impl SlamStage {
             bc.local_mapping = crate::slam::LocalMappingMode::Deterministic;
         }
         let branch = crate::slam::branch::SlamBranch::new(ctx.name(), ctx, camera.clone(), bc)?;
-        Ok(SlamStage { branch, ctx })
+        Ok(SlamStage {
+            branch,
+            ctx,
+            out: out.to_path_buf(),
+        })
     }
 }
 
@@ -465,6 +473,12 @@ impl Stage for SlamStage {
             &format!("slam.{n}.metric"),
             u64::from(self.branch.is_metric()),
         );
+        use crate::slam::Tracker;
+        if let Some(t) = self.branch.final_trajectory() {
+            let p = self.out.join(format!("{n}.tum"));
+            t.write_tum(&p)
+                .with_context(|| format!("writing {}", p.display()))?;
+        }
         Ok(())
     }
 }

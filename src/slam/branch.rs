@@ -62,6 +62,8 @@ pub struct SlamBranch {
     pub(super) marker_fit: Option<super::marker_scale::ScaleFit>,
     /// Frame index of the last CAN scale check.
     pub(super) last_can_check: u64,
+    /// Every tracked frame anchored on its reference keyframe, for the final-map trajectory.
+    pub(super) final_traj: super::final_trajectory::FinalTrajectory,
 }
 
 impl SlamBranch {
@@ -136,6 +138,7 @@ impl SlamBranch {
             marker_scale,
             marker_fit: None,
             last_can_check: 0,
+            final_traj: Default::default(),
             cfg,
         }
         .with_local_mapping_thread()
@@ -194,6 +197,7 @@ impl SlamBranch {
         if let Some(th) = self.mapping_thread.as_mut() {
             let _ = th.take(true);
         }
+        self.final_traj.resolve(&self.map);
         let id = self.map.id + 1;
         self.map.reset(id);
         self.mapper.reset();
@@ -450,6 +454,10 @@ impl Tracker for SlamBranch {
             TrackingState::NotInitialised => self.stats.not_initialised += 1,
         }
         self.fill_output(out);
+        if self.state == TrackingState::Ok {
+            self.final_traj
+                .record(t_ns, &self.map, &self.cur.tcw, self.ref_kf);
+        }
         self.observe_marker(gray);
         std::mem::swap(&mut self.cur, &mut self.last);
         Ok(())
@@ -457,5 +465,12 @@ impl Tracker for SlamBranch {
 
     fn observe_speed(&mut self, t_ns: i64, speed_mps: f64) {
         self.speed.push(t_ns, speed_mps);
+    }
+
+    fn final_trajectory(&mut self) -> Option<crate::geometry::Trajectory> {
+        // The last background bundle adjustment belongs to the final map.
+        self.poll_local_mapping(true);
+        self.final_traj.resolve(&self.map);
+        Some(self.final_traj.trajectory())
     }
 }

@@ -88,6 +88,9 @@ impl SlamBranch {
             return;
         }
         let c = self.last.tcw.inverse().translation.vector;
+        // Frames tracked so far keep the map as it is now: the correction is for the scale
+        // drift of the recent keyframes, and would bend the older part of the trajectory.
+        self.final_traj.resolve(&self.map);
         self.map.rescale_about(&c, r);
         // The last frame sits at `c` (unchanged); the motion model's translation scales.
         if let Some(v) = self.velocity.as_mut() {

@@ -115,8 +115,22 @@ impl MapPoint {
     }
 }
 
+/// A keyframe culled from the map: where it was relative to its spanning-tree parent.
+#[derive(Clone, Copy, Debug)]
+pub struct ErasedKeyframe {
+    /// The parent at erasure.
+    pub parent: KfId,
+    /// `tcw_kf · tcw_parent⁻¹` at erasure.
+    pub t_kf_parent: Isometry3<f64>,
+    /// [`Map::scale_applied`] at erasure.
+    pub scale_at: f64,
+}
+
+/// Most spanning-tree links followed by [`Map::final_tcw`] (a guard against a cycle).
+const MAX_PARENT_CHAIN: usize = 10_000;
+
 /// The map of one branch.
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug)]
 pub struct Map {
     /// Map id (changes when the branch starts a new map).
     pub id: u32,
@@ -124,8 +138,22 @@ pub struct Map {
     pub keyframes: BTreeMap<KfId, KeyFrame>,
     /// Map points by id.
     pub points: BTreeMap<MpId, MapPoint>,
+    /// Keyframes culled from the map, each kept as its pose relative to its spanning-tree
+    /// parent (ORB-SLAM3's `mTcp`), so a frame that referenced one can still be re-expressed
+    /// on the final map ([`Map::final_tcw`]). One small entry per culled keyframe.
+    pub erased: BTreeMap<KfId, ErasedKeyframe>,
+    /// Product of every rescale applied to this map since it was created ([`Map::rescale`],
+    /// [`Map::rescale_about`]): relative translations recorded at one time are brought to
+    /// the map's final unit by the ratio of two of these.
+    pub scale_applied: f64,
     next_kf: KfId,
     next_mp: MpId,
+}
+
+impl Default for Map {
+    fn default() -> Self {
+        Map::new(0)
+    }
 }
 
 impl Map {
@@ -133,7 +161,12 @@ impl Map {
     pub fn new(id: u32) -> Self {
         Map {
             id,
-            ..Default::default()
+            keyframes: BTreeMap::new(),
+            points: BTreeMap::new(),
+            erased: BTreeMap::new(),
+            scale_applied: 1.0,
+            next_kf: 0,
+            next_mp: 0,
         }
     }
 
@@ -305,6 +338,16 @@ impl Map {
         };
         let obs: Vec<MpId> = k.points.iter().flatten().copied().collect();
         let parent = k.parent;
+        if let Some(pk) = parent.and_then(|p| self.keyframes.get(&p)) {
+            self.erased.insert(
+                kf,
+                ErasedKeyframe {
+                    parent: pk.id,
+                    t_kf_parent: k.tcw * pk.tcw.inverse(),
+                    scale_at: self.scale_applied,
+                },
+            );
+        }
         let neighbours: Vec<KfId> = k.covis.keys().copied().collect();
         for mp in obs {
             self.erase_observation(mp, kf);
@@ -471,6 +514,7 @@ impl Map {
     /// scale ranges are scaled, rotations kept (e.g. map units → metres once a metric scale
     /// is known).
     pub fn rescale(&mut self, s: f64) {
+        self.scale_applied *= s;
         for k in self.keyframes.values_mut() {
             k.tcw.translation.vector *= s;
         }
@@ -484,6 +528,7 @@ impl Map {
     /// Scales the map by `s` about the point `c` (a similarity transform: the map stays
     /// consistent, only its unit changes; a camera at `c` keeps its pose).
     pub fn rescale_about(&mut self, c: &Vector3<f64>, s: f64) {
+        self.scale_applied *= s;
         for k in self.keyframes.values_mut() {
             let centre = c + (k.center() - c) * s;
             k.tcw.translation.vector = -(k.tcw.rotation * centre);
@@ -493,6 +538,26 @@ impl Map {
             p.min_dist *= s;
             p.max_dist *= s;
         }
+    }
+
+    /// The pose `tcw` keyframe `kf` has on the map now: its own when it is in the map; for a
+    /// culled keyframe, its pose relative to its parent (translation brought to the map's
+    /// current unit) composed with the parent's, up the spanning tree (ORB-SLAM3's
+    /// trajectory saving). `None` when the chain ends at a keyframe the map never had.
+    pub fn final_tcw(&self, kf: KfId) -> Option<Isometry3<f64>> {
+        let mut acc = Isometry3::identity();
+        let mut id = kf;
+        for _ in 0..MAX_PARENT_CHAIN {
+            if let Some(k) = self.keyframes.get(&id) {
+                return Some(acc * k.tcw);
+            }
+            let e = self.erased.get(&id)?;
+            let mut rel = e.t_kf_parent;
+            rel.translation.vector *= self.scale_applied / e.scale_at;
+            acc *= rel;
+            id = e.parent;
+        }
+        None
     }
 
     /// Keyframes whose ids are in `ids`, in order, skipping missing ones.

@@ -5,6 +5,7 @@ pub mod branch;
 pub mod branch_config;
 pub mod can_scale;
 pub mod distance_prior;
+pub mod final_trajectory;
 pub mod frame;
 pub mod fusion;
 pub mod initializer;
@@ -91,6 +92,13 @@ pub trait Tracker: Send {
     /// branch's optional metric scale and by the self-check (item 8). Default: ignored.
     fn observe_speed(&mut self, t_ns: i64, speed_mps: f64) {
         let _ = (t_ns, speed_mps);
+    }
+    /// At the end of a run: every tracked frame's camera→frame pose re-expressed on the final
+    /// map (ORB-SLAM3's saved trajectory: the pose relative to the frame's reference keyframe,
+    /// composed with that keyframe's final pose). `None` when the tracker keeps no map; the
+    /// online poses of [`TrackOutput::pose`] are then the trajectory.
+    fn final_trajectory(&mut self) -> Option<crate::geometry::Trajectory> {
+        None
     }
 }
 

@@ -5,6 +5,7 @@
 pub mod aria;
 pub mod convert;
 pub mod decompress;
+mod depth_worker;
 pub mod open;
 pub mod pixel_convert;
 pub mod preload;

@@ -13,6 +13,7 @@
 //! time (span = last − first time, period = the mean frame interval), and frame numbers add
 //! `l × (last number + 1)`, so every frame of the run has its own number and time.
 
+use super::depth_worker::{decode_row, DepthWorker};
 use super::replay::{check_size, ReplayError, ReplaySequence};
 use super::{FillOutcome, Frame, FrameAux, FrameSource, SourceEvent};
 use crate::geometry::Camera;
@@ -21,6 +22,7 @@ use opencv::imgcodecs;
 use opencv::prelude::*;
 use std::io::Read as _;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 /// Nanoseconds per second (frame period of a one-frame drive from its fps).
 const NS_PER_S: f64 = 1e9;
@@ -33,7 +35,9 @@ pub struct ReplaySource {
     loops: usize,
     loop_i: usize,
     /// Per row: the depth PNG when the drive has one for it and depth is wanted.
-    depth_paths: Vec<Option<PathBuf>>,
+    depth_paths: Arc<Vec<Option<PathBuf>>>,
+    /// Decodes depth beside the colour frame (when depth is wanted and the thread started).
+    depth_worker: Option<DepthWorker>,
     /// Per row: the labels PNG when the drive has one for it and labels are wanted.
     label_paths: Vec<Option<PathBuf>>,
     /// File bytes, reused for every read.
@@ -61,7 +65,8 @@ impl ReplaySource {
             next: 0,
             loops: 1,
             loop_i: 0,
-            depth_paths: Vec::new(),
+            depth_paths: Arc::new(Vec::new()),
+            depth_worker: None,
             label_paths: Vec::new(),
             buf: Vec::new(),
             loop_dt_ns: span + period.max(1),
@@ -76,10 +81,19 @@ impl ReplaySource {
     pub fn with_aux(mut self, depth: bool, labels: bool) -> Self {
         let n = self.seq.len();
         let exists = |p: PathBuf| p.is_file().then_some(p);
-        self.depth_paths = if depth {
+        self.depth_paths = Arc::new(if depth {
             (0..n).map(|i| exists(self.seq.depth_path(i))).collect()
         } else {
             Vec::new()
+        });
+        self.depth_worker = if self.depth_paths.iter().any(Option::is_some) {
+            DepthWorker::spawn(
+                self.depth_paths.clone(),
+                self.seq.meta.width,
+                self.seq.meta.height,
+            )
+        } else {
+            None
         };
         self.label_paths = if labels {
             (0..n).map(|i| exists(self.seq.labels_path(i))).collect()
@@ -111,37 +125,27 @@ impl ReplaySource {
         )
     }
 
-    /// Decodes row `i` into `frame` and `aux`.
+    /// Decodes row `i` into `frame` and `aux`; the depth PNG on the depth thread meanwhile.
     fn fill(&mut self, i: usize, frame: &mut Frame, aux: &mut FrameAux) -> Result<(), ReplayError> {
         let (w, h) = (self.seq.meta.width, self.seq.meta.height);
-        read_decode(
+        let want_depth = !aux.skip_depth && matches!(self.depth_paths.get(i), Some(Some(_)));
+        let on_thread = want_depth && self.depth_worker.as_mut().is_some_and(|d| d.start(i));
+        let colour = read_decode(
             self.seq.frame_path(i),
             &mut self.buf,
             imgcodecs::IMREAD_COLOR,
             &mut frame.image,
-        )?;
-        check_size(self.seq.frame_path(i), &frame.image, w, h)?;
-        aux.has_depth = false;
-        if let (false, Some(Some(p))) = (aux.skip_depth, self.depth_paths.get(i)) {
-            read_decode(
-                p,
-                &mut self.buf,
-                imgcodecs::IMREAD_UNCHANGED,
-                &mut aux.depth_mm,
-            )?;
-            if aux.depth_mm.typ() != core::CV_16UC1 {
-                return Err(ReplayError {
-                    path: p.display().to_string(),
-                    line: None,
-                    msg: format!(
-                        "depth must be a 16-bit grey PNG (millimetres), found OpenCV type {}",
-                        aux.depth_mm.typ()
-                    ),
-                });
-            }
-            check_size(p, &aux.depth_mm, w, h)?;
-            aux.has_depth = true;
-        }
+        )
+        .and_then(|()| check_size(self.seq.frame_path(i), &frame.image, w, h));
+        // The depth job is collected even when the colour frame failed (its buffers return).
+        let depth = match (want_depth, on_thread, self.depth_worker.as_mut()) {
+            (false, _, _) => Ok(false),
+            (true, true, Some(d)) => d.finish(&mut aux.depth_mm).map(|()| true),
+            _ => decode_row(&self.depth_paths, i, &mut self.buf, &mut aux.depth_mm, w, h)
+                .map(|()| true),
+        };
+        colour?;
+        aux.has_depth = depth?;
         aux.has_labels = false;
         if let Some(Some(p)) = self.label_paths.get(i) {
             read_file(p, &mut aux.labels_png)?;
@@ -184,7 +188,7 @@ fn read_file(path: &Path, buf: &mut Vec<u8>) -> Result<(), ReplayError> {
 }
 
 /// Reads `path` into `buf` and decodes it into `dst` (reusing its buffer).
-fn read_decode(
+pub(super) fn read_decode(
     path: &Path,
     buf: &mut Vec<u8>,
     flags: i32,
@@ -338,6 +342,46 @@ pub(crate) mod tests {
             let p = f.image.data() as usize;
             assert_eq!(*data_ptr.get_or_insert(p), p);
         }
+        assert!(matches!(
+            src.next_into(&mut f, &mut aux).unwrap(),
+            FillOutcome::End
+        ));
+    }
+
+    #[test]
+    fn depth_decoded_beside_the_frame_reports_its_errors_and_keeps_going() {
+        let tmp = tempfile::tempdir().unwrap();
+        drive(tmp.path(), 5);
+        // Row 1: corrupt depth; row 2: corrupt colour frame (its depth job still returns);
+        // row 3: an 8-bit depth PNG (wrong type).
+        std::fs::write(tmp.path().join("depth/000004.png"), b"garbage").unwrap();
+        std::fs::write(tmp.path().join("frames/000005.png"), b"garbage").unwrap();
+        let eight = Mat::new_rows_cols_with_default(12, 16, CV_8UC1, Scalar::all(9.0)).unwrap();
+        opencv::imgcodecs::imwrite_def(
+            tmp.path().join("depth/000006.png").to_str().unwrap(),
+            &eight,
+        )
+        .unwrap();
+        let seq = ReplaySequence::open(tmp.path()).unwrap();
+        let mut src = ReplaySource::new(seq.clone()).with_aux(true, false);
+        assert!(src.depth_worker.is_some(), "depth is decoded on its own thread");
+        let (mut f, mut aux) = (Frame::default(), FrameAux::default());
+        let mut reasons = Vec::new();
+        for row in 0..5 {
+            match src.next_into(&mut f, &mut aux).unwrap() {
+                FillOutcome::Frame => {
+                    assert!(row == 0 || row == 4, "row {row} decoded");
+                    let want = seq.load_depth_mm(row).unwrap().unwrap();
+                    assert_eq!(core::norm2_def(&aux.depth_mm, &want).unwrap(), 0.0);
+                }
+                FillOutcome::Skipped { reason, .. } => reasons.push(reason),
+                FillOutcome::End => panic!("ended early"),
+            }
+        }
+        assert_eq!(reasons.len(), 3, "{reasons:?}");
+        assert!(reasons[0].contains("000004.png"), "{}", reasons[0]);
+        assert!(reasons[1].contains("frames/000005.png"), "{}", reasons[1]);
+        assert!(reasons[2].contains("16-bit"), "{}", reasons[2]);
         assert!(matches!(
             src.next_into(&mut f, &mut aux).unwrap(),
             FillOutcome::End

@@ -364,7 +364,10 @@ pub(crate) mod tests {
         .unwrap();
         let seq = ReplaySequence::open(tmp.path()).unwrap();
         let mut src = ReplaySource::new(seq.clone()).with_aux(true, false);
-        assert!(src.depth_worker.is_some(), "depth is decoded on its own thread");
+        assert!(
+            src.depth_worker.is_some(),
+            "depth is decoded on its own thread"
+        );
         let (mut f, mut aux) = (Frame::default(), FrameAux::default());
         let mut reasons = Vec::new();
         for row in 0..5 {

@@ -313,6 +313,10 @@ impl SlamBranch {
         self.cur.outlier.iter_mut().for_each(|o| *o = false);
         let kf0 = self.map.add_keyframe(&ref_frame);
         let kf1 = self.map.add_keyframe(&self.cur);
+        // The initial reference frame is the map's first keyframe: its pose is computed (the
+        // origin, refined by every BA that follows), so the final-map trajectory has it too.
+        self.final_traj
+            .record(ref_frame.t_ns, &self.map, &ref_frame.tcw, Some(kf0));
         for (k, p) in res.points.iter().enumerate() {
             let Some(p) = p else { continue };
             let (i, j) = pairs[k];

@@ -193,9 +193,10 @@ impl SlamBranch {
 
     /// Starts a new, empty map (map id + 1).
     pub(super) fn new_map(&mut self) {
-        // A job for the old map is finished and dropped (its map id no longer matches).
+        // A job for the old map is given up without waiting (its result is dropped when it
+        // arrives: its map id no longer matches).
         if let Some(th) = self.mapping_thread.as_mut() {
-            let _ = th.take(true);
+            th.discard();
         }
         self.final_traj.resolve(&self.map);
         let id = self.map.id + 1;

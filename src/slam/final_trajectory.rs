@@ -151,7 +151,7 @@ mod tests {
         // A bundle adjustment moves the keyframe by a known correction.
         let corr = pose(0.05, -0.02);
         let kf = map.keyframes.get_mut(&ids[0]).unwrap();
-        kf.tcw = kf.tcw * corr;
+        kf.tcw *= corr;
         ft.resolve(&map);
         let t = ft.trajectory();
         assert_eq!(t.len(), 1);

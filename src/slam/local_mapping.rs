@@ -4,21 +4,26 @@
 //! covisible window free, the other observers fixed; Schur LM from `optimizer`), outlier
 //! removal, and redundant-keyframe culling.
 //!
-//! The branch runs it synchronously inside `track` (default), or hands the local BA — the
-//! expensive part — to a background thread (`mapping_thread`): the cheap map edits
-//! ([`LocalMapper::process_front`]) stay on the tracking thread, the BA problem is copied
-//! out ([`LocalBa`]) and solved on the worker, and its result is applied at a point fixed by
-//! the branch's `LocalMappingMode`.
+//! The branch runs it synchronously inside `track` (default), or hands the expensive parts —
+//! triangulation (~10 ms per keyframe at 704², 1 000 features) and the local BA — to a
+//! background thread (`mapping_thread`): the cheap map edits ([`LocalMapper::process_front`])
+//! stay on the tracking thread, the keyframe and its neighbours are copied out for the
+//! triangulation ([`Triangulation`]) and the BA problem too ([`LocalBa`]), both run on the
+//! worker as one [`MappingJob`] (the new points join the BA), and the result is applied at a
+//! point fixed by the branch's `LocalMappingMode` ([`LocalMapper::apply_job`]).
+
+mod job;
+mod triangulation;
 
 use super::frame::ScalePyramid;
-use super::initializer::triangulate;
 use super::map::{KfId, Map, MpId};
-use super::matcher::search_for_triangulation;
 use super::optimizer::{bundle_adjust, BaObs, BaProblem, CHI2_2DOF};
 use super::self_check::SpeedLog;
 use crate::geometry::Camera;
-use nalgebra::{Point2, Point3};
+pub use job::{run_job, MappingJob};
+use nalgebra::Point2;
 use std::collections::{BTreeMap, BTreeSet};
+pub use triangulation::{NewPoint, Triangulation};
 
 /// A recent point is culled when found/visible falls below this (ORB-SLAM: 0.25).
 const CULL_FOUND_RATIO: f64 = 0.25;
@@ -27,14 +32,6 @@ const CULL_FOUND_RATIO: f64 = 0.25;
 const CULL_MIN_OBS: usize = 2;
 /// Keyframes after which a point is no longer "recent".
 const RECENT_SPAN: u32 = 3;
-/// Least baseline / median depth for triangulating with a neighbour (ORB-SLAM: 0.01).
-const MIN_BASELINE_RATIO: f64 = 0.01;
-/// Largest parallax cosine for a new point (ORB-SLAM: 0.9998).
-const MAX_PARALLAX_COS: f64 = 0.9998;
-/// Scale-consistency factor on top of the pyramid's scale factor (ORB-SLAM: 1.5).
-const RATIO_FACTOR: f64 = 1.5;
-/// Epipolar band half-width in σ units (√3.84).
-const EPIPOLAR_SIGMAS: f64 = 1.96;
 /// Local BA: first pass iterations (ORB-SLAM: 5).
 const BA_ITERS_FIRST: usize = 5;
 /// Local BA: iterations after outlier removal (ORB-SLAM: 10).
@@ -68,7 +65,10 @@ pub struct LocalMappingConfig {
 #[derive(Clone, Debug, Default)]
 pub struct LocalMapper {
     recent: Vec<MpId>,
-    pairs: Vec<(u32, u32)>,
+    /// Triangulation buffers kept between keyframes.
+    spare_tri: Option<Box<Triangulation>>,
+    /// Ids of the points created from the last triangulation.
+    ids: Vec<Option<MpId>>,
     fuse_scratch: super::fusion::FuseScratch,
     /// Points fused so far.
     pub fused: u64,
@@ -101,15 +101,20 @@ impl LocalMapper {
         cfg: &LocalMappingConfig,
         speed: &SpeedLog,
     ) {
-        if let Some(mut ba) = self.process_front(map, kf, camera, pyramid, cfg, speed) {
-            solve_local_ba(camera, &mut ba);
-            apply_local_ba(map, &ba, camera, pyramid);
+        if let Some(mut job) = self.process_front(map, kf, camera, pyramid, cfg, speed, false) {
+            run_job(camera, pyramid, &mut job);
+            let mut new_kf_points = Vec::new();
+            self.apply_job(map, &mut job, camera, pyramid, &mut new_kf_points);
         }
         self.process_back(map, kf, cfg);
     }
 
     /// The part of [`LocalMapper::process`] before the local BA: point updates, culling,
     /// triangulation, fusion; returns the local BA to solve (when enabled and non-empty).
+    /// With `defer_triangulation` (and no fusion, which needs the new points) the
+    /// triangulation is only copied out, to run with the BA in [`run_job`]: the tracking
+    /// thread keeps the cheap map edits.
+    #[allow(clippy::too_many_arguments)]
     pub fn process_front(
         &mut self,
         map: &mut Map,
@@ -118,7 +123,8 @@ impl LocalMapper {
         pyramid: &ScalePyramid,
         cfg: &LocalMappingConfig,
         speed: &SpeedLog,
-    ) -> Option<LocalBa> {
+        defer_triangulation: bool,
+    ) -> Option<MappingJob> {
         let k = map.keyframes.get(&kf)?;
         let pts: Vec<MpId> = k.points.iter().flatten().copied().collect();
         for mp in pts {
@@ -127,8 +133,18 @@ impl LocalMapper {
         }
         map.update_connections(kf);
         self.cull_points(map, kf);
-        self.create_points(map, kf, camera, pyramid, cfg);
-        map.update_connections(kf);
+        let mut deferred = None;
+        if defer_triangulation && !cfg.fuse {
+            let mut tri = self.spare_tri.take().unwrap_or_default();
+            if tri.fill(map, kf, cfg.triangulation_neighbours) {
+                deferred = Some(tri);
+            } else {
+                self.spare_tri = Some(tri);
+            }
+        } else {
+            self.create_points(map, kf, camera, pyramid, cfg);
+            map.update_connections(kf);
+        }
         if cfg.fuse {
             self.fused += super::fusion::search_in_neighbours(
                 map,
@@ -138,14 +154,25 @@ impl LocalMapper {
                 &mut self.fuse_scratch,
             ) as u64;
         }
-        if !cfg.bundle_adjust {
+        let ba = if cfg.bundle_adjust {
+            build_local_ba(map, kf, cfg.local_window, pyramid).map(|mut ba| {
+                if let Some(dp) = &cfg.distance_prior {
+                    super::distance_prior::add_distance_priors(&mut ba, map, speed, dp);
+                }
+                ba
+            })
+        } else {
+            None
+        };
+        if ba.is_none() && deferred.is_none() {
             return None;
         }
-        let mut ba = build_local_ba(map, kf, cfg.local_window, pyramid)?;
-        if let Some(dp) = &cfg.distance_prior {
-            super::distance_prior::add_distance_priors(&mut ba, map, speed, dp);
-        }
-        Some(ba)
+        Some(MappingJob {
+            kf,
+            map_id: map.id,
+            tri: deferred,
+            ba,
+        })
     }
 
     /// The part after the local BA has been applied: redundant-keyframe culling.
@@ -181,6 +208,7 @@ impl LocalMapper {
         self.recent = keep;
     }
 
+    /// Triangulates new points of `kf` with its covisible neighbours, in place.
     fn create_points(
         &mut self,
         map: &mut Map,
@@ -189,82 +217,23 @@ impl LocalMapper {
         pyramid: &ScalePyramid,
         cfg: &LocalMappingConfig,
     ) {
-        let Some(k1) = map.keyframes.get(&kf) else {
-            return;
-        };
-        let neighbours = k1.best_covisible(cfg.triangulation_neighbours);
-        let f = super::frame::approx_focal(camera);
-        let max_sin = EPIPOLAR_SIGMAS / f;
-        for n in neighbours {
-            let (Some(k1), Some(k2)) = (map.keyframes.get(&kf), map.keyframes.get(&n)) else {
-                continue;
-            };
-            let baseline = (k1.center() - k2.center()).norm();
-            let Some(md) = k2.median_depth(map) else {
-                continue;
-            };
-            if baseline / md.max(1e-12) < MIN_BASELINE_RATIO {
-                continue;
-            }
-            let t21 = k2.tcw * k1.tcw.inverse();
-            let r21 = *t21.rotation.to_rotation_matrix().matrix();
-            let tv = t21.translation.vector;
-            search_for_triangulation(k1, k2, &r21, &tv, pyramid, max_sin, &mut self.pairs);
-            let t1w_inv = k1.tcw.inverse();
-            let mut new_pts: Vec<(nalgebra::Vector3<f64>, u32, u32)> = Vec::new();
-            for &(i, j) in &self.pairs {
-                let b1 = k1.bearings[i as usize];
-                let b2 = k2.bearings[j as usize];
-                let ray_cos = (r21 * b1).dot(&b2);
-                if ray_cos > MAX_PARALLAX_COS {
-                    continue;
-                }
-                let Some(x1) = triangulate(&b1, &b2, &r21, &tv) else {
-                    continue;
-                };
-                let x2 = r21 * x1 + tv;
-                if x1.dot(&b1) <= 0.0 || x2.dot(&b2) <= 0.0 {
-                    continue;
-                }
-                let kp1 = &k1.keypoints[i as usize];
-                let kp2 = &k2.keypoints[j as usize];
-                let ok = |x: &nalgebra::Vector3<f64>, kp: &crate::features::Keypoint| match camera
-                    .project(x)
-                {
-                    Some(px) => {
-                        ((px.x - kp.x as f64).powi(2) + (px.y - kp.y as f64).powi(2))
-                            * pyramid.inv_sigma2(kp.octave)
-                            <= CHI2_2DOF
-                    }
-                    None => false,
-                };
-                if !ok(&x1, kp1) || !ok(&x2, kp2) {
-                    continue;
-                }
-                let d1 = x1.norm();
-                let d2 = x2.norm();
-                if d1 < 1e-12 || d2 < 1e-12 {
-                    continue;
-                }
-                let ratio_dist = d2 / d1;
-                let ratio_oct = pyramid.factor(kp1.octave) / pyramid.factor(kp2.octave);
-                let rf = RATIO_FACTOR * pyramid.scale_factor;
-                if ratio_dist * rf < ratio_oct || ratio_dist > ratio_oct * rf {
-                    continue;
-                }
-                let xw = (t1w_inv * Point3::from(x1)).coords;
-                new_pts.push((xw, i, j));
-            }
-            for (xw, i, j) in new_pts {
-                if let Some(mp) = map.add_point(xw, kf, i) {
-                    map.add_observation(mp, n, j);
-                    map.update_normal_and_depth(mp, pyramid);
-                    map.update_descriptor(mp);
-                    self.recent.push(mp);
-                    self.created += 1;
-                }
-            }
+        let mut tri = self.spare_tri.take().unwrap_or_default();
+        if tri.fill(map, kf, cfg.triangulation_neighbours) {
+            tri.run(camera, pyramid);
+            self.add_points(map, &tri, pyramid);
         }
+        self.spare_tri = Some(tri);
+    }
+
+    /// Creates the points `tri` found (recent, counted); their ids go to `self.ids`.
+    fn add_points(&mut self, map: &mut Map, tri: &Triangulation, pyramid: &ScalePyramid) {
+        let mut ids = std::mem::take(&mut self.ids);
+        tri.add_to_map(map, pyramid, &mut ids);
+        for mp in ids.iter().flatten() {
+            self.recent.push(*mp);
+            self.created += 1;
+        }
+        self.ids = ids;
     }
 }
 
@@ -283,6 +252,9 @@ pub struct LocalBa {
     pub(super) cam_ids: Vec<KfId>,
     point_ids: Vec<MpId>,
     obs_ref: Vec<(MpId, KfId)>,
+    /// First point and first observation index of the deferred triangulation's points (two
+    /// observations each), when [`LocalBa::add_new_points`] added them.
+    new_from: Option<(usize, usize)>,
 }
 
 /// Local bundle adjustment around `kf`: it and up to `window` covisible keyframes are free,
@@ -404,6 +376,7 @@ pub fn build_local_ba(
         cam_ids,
         point_ids,
         obs_ref,
+        new_from: None,
     })
 }
 
@@ -487,14 +460,26 @@ pub fn cull_keyframes(map: &mut Map, kf: KfId) -> usize {
         let Some(ck) = map.keyframes.get(&c) else {
             continue;
         };
-        let mut n = 0;
-        let mut redundant = 0;
+        // Its points first (cheap), so that the scan below can stop as soon as the
+        // keyframe cannot be redundant any more: same decision, most candidates decided
+        // after a few non-redundant points.
+        let n = ck
+            .points
+            .iter()
+            .flatten()
+            .filter(|mp| map.points.contains_key(mp))
+            .count();
+        let need = REDUNDANT_FRACTION * n as f64;
+        let (mut redundant, mut seen) = (0usize, 0usize);
         for (i, mp) in ck.points.iter().enumerate() {
+            if (redundant + (n - seen)) as f64 <= need {
+                break;
+            }
             let Some(mp) = mp else { continue };
             let Some(p) = map.points.get(mp) else {
                 continue;
             };
-            n += 1;
+            seen += 1;
             if p.obs.len() <= REDUNDANT_OBSERVERS {
                 continue;
             }
@@ -509,15 +494,20 @@ pub fn cull_keyframes(map: &mut Map, kf: KfId) -> usize {
                             .get(o)
                             .is_some_and(|ok| ok.keypoints[idx as usize].octave <= lvl + 1)
                 })
+                .take(REDUNDANT_OBSERVERS)
                 .count();
             if others >= REDUNDANT_OBSERVERS {
                 redundant += 1;
             }
         }
-        if n > 0 && redundant as f64 > REDUNDANT_FRACTION * n as f64 {
+        if n > 0 && redundant as f64 > need {
             map.erase_keyframe(c);
             erased += 1;
         }
     }
     erased
 }
+
+#[cfg(test)]
+#[path = "tests/latency_deferred.rs"]
+mod latency_tests;

@@ -1,7 +1,9 @@
 //! Local mapping on a background thread (issue 5 item 4). The map stays owned by the
 //! tracking thread; at keyframe insertion the cheap map edits run there
-//! ([`super::local_mapping::LocalMapper::process_front`]) and the local BA, copied out as a
-//! [`LocalBa`], is solved on a worker thread. Its result is applied back at a point the
+//! ([`super::local_mapping::LocalMapper::process_front`]) and the expensive work — the
+//! triangulation of new points and the local BA, copied out as a [`MappingJob`] — runs on a
+//! worker thread, so a keyframe costs the frame that makes it ~3 ms instead of ~15 ms at
+//! 704². Its result (new points, adjusted poses and points) is applied back at a point the
 //! branch's [`LocalMappingMode`] fixes:
 //! - `deterministic`: before tracking the frame `lag_frames` after the keyframe's, waiting
 //!   for the worker if needed — the same input always gives the same map and poses (use in
@@ -12,7 +14,8 @@
 //! While a job is in flight no keyframe is inserted (ORB-SLAM's "local mapping idle" rule).
 
 use super::branch::SlamBranch;
-use super::local_mapping::{solve_local_ba, LocalBa};
+use super::frame::ScalePyramid;
+use super::local_mapping::{run_job, MappingJob};
 use crate::geometry::Camera;
 use crossbeam::channel::{bounded, Receiver, Sender, TryRecvError};
 use serde::{Deserialize, Serialize};
@@ -41,11 +44,14 @@ pub struct InFlight {
 
 /// The worker thread and its channels.
 pub struct MappingThread {
-    jobs: Option<Sender<Box<LocalBa>>>,
-    results: Receiver<Box<LocalBa>>,
+    jobs: Option<Sender<Box<MappingJob>>>,
+    results: Receiver<Box<MappingJob>>,
     handle: Option<std::thread::JoinHandle<()>>,
     /// The job handed off and not yet applied.
     pub in_flight: Option<InFlight>,
+    /// Jobs given up by [`MappingThread::discard`] whose results are still to come (they
+    /// are dropped on arrival).
+    stale: usize,
 }
 
 /// Nice value of the local-mapping workers: local BA is background work, and on a 2-core box
@@ -72,16 +78,17 @@ fn lower_this_threads_priority() {
 }
 
 impl MappingThread {
-    /// Starts a worker solving local BAs with `camera`; `name` labels the thread.
-    pub fn spawn(name: &str, camera: Camera) -> anyhow::Result<Self> {
-        let (jtx, jrx) = bounded::<Box<LocalBa>>(1);
-        let (rtx, rrx) = bounded::<Box<LocalBa>>(1);
+    /// Starts a worker running mapping jobs (triangulation, local BA) with `camera` and
+    /// `pyramid`; `name` labels the thread.
+    pub fn spawn(name: &str, camera: Camera, pyramid: ScalePyramid) -> anyhow::Result<Self> {
+        let (jtx, jrx) = bounded::<Box<MappingJob>>(1);
+        let (rtx, rrx) = bounded::<Box<MappingJob>>(1);
         let handle = std::thread::Builder::new()
             .name(format!("slam-{name}-mapping"))
             .spawn(move || {
                 lower_this_threads_priority();
                 for mut job in jrx.iter() {
-                    solve_local_ba(&camera, &mut job);
+                    run_job(&camera, &pyramid, &mut job);
                     if rtx.send(job).is_err() {
                         break;
                     }
@@ -95,45 +102,63 @@ impl MappingThread {
             results: rrx,
             handle: Some(handle),
             in_flight: None,
+            stale: 0,
         })
     }
 
-    /// Hands a job to the worker (the caller checked that none is in flight). `false` when
-    /// the worker is gone (the job is then lost, the map simply not adjusted).
-    pub fn submit(&mut self, job: Box<LocalBa>, frame: u64) -> bool {
+    /// Hands a job to the worker (the caller checked that none is in flight). `Err(job)`
+    /// when the worker is gone (the caller then runs it itself).
+    pub fn submit(&mut self, job: Box<MappingJob>, frame: u64) -> Result<(), Box<MappingJob>> {
         let Some(tx) = &self.jobs else {
-            return false;
+            return Err(job);
         };
-        if tx.send(job).is_err() {
-            return false;
-        }
+        tx.send(job).map_err(|e| e.into_inner())?;
         self.in_flight = Some(InFlight { frame });
-        true
+        Ok(())
     }
 
     /// The result of the job in flight: waits for it when `wait`, else only when ready.
-    pub fn take(&mut self, wait: bool) -> Option<Box<LocalBa>> {
+    pub fn take(&mut self, wait: bool) -> Option<Box<MappingJob>> {
         self.in_flight?;
-        let r = if wait {
-            self.results.recv().ok()
-        } else {
-            match self.results.try_recv() {
-                Ok(r) => Some(r),
-                Err(TryRecvError::Empty) => return None,
-                Err(TryRecvError::Disconnected) => None,
+        loop {
+            let r = if wait {
+                self.results.recv().ok()
+            } else {
+                match self.results.try_recv() {
+                    Ok(r) => Some(r),
+                    Err(TryRecvError::Empty) => return None,
+                    Err(TryRecvError::Disconnected) => None,
+                }
+            };
+            if r.is_some() && self.stale > 0 {
+                // The result of a discarded job: the one in flight comes after it.
+                self.stale -= 1;
+                continue;
             }
-        };
-        self.in_flight = None;
-        r
+            self.in_flight = None;
+            return r;
+        }
+    }
+
+    /// Gives up the job in flight without waiting for it (a new map: its result would be
+    /// dropped anyway); the worker finishes it and its result is dropped when it arrives.
+    pub fn discard(&mut self) {
+        if self.in_flight.take().is_some() {
+            self.stale += 1;
+        }
     }
 }
 
 impl Drop for MappingThread {
     fn drop(&mut self) {
-        // Closing the job channel ends the worker's loop; a result it still sends fails
-        // because `results` is dropped after this, so the worker never blocks.
+        // Closing the job channel ends the worker's loop after the jobs still queued; the
+        // results receiver is dropped first, so any result it sends fails at once and the
+        // worker never blocks (however many discarded results were pending).
         self.jobs = None;
-        let _ = self.results.try_recv();
+        drop(std::mem::replace(
+            &mut self.results,
+            crossbeam::channel::never(),
+        ));
         if let Some(h) = self.handle.take() {
             let _ = h.join();
         }
@@ -155,7 +180,11 @@ impl SlamBranch {
         match mode {
             LocalMappingMode::Sync => self.mapping_thread = None,
             _ if self.mapping_thread.is_none() => {
-                self.mapping_thread = Some(MappingThread::spawn(&self.name, self.camera.clone())?);
+                self.mapping_thread = Some(MappingThread::spawn(
+                    &self.name,
+                    self.camera.clone(),
+                    self.pyramid.clone(),
+                )?);
             }
             _ => {}
         }
@@ -180,21 +209,42 @@ impl SlamBranch {
         if self.cfg.local_mapping == LocalMappingMode::Deterministic && !wait {
             return;
         }
-        let Some(ba) = th.take(wait) else {
+        let Some(mut job) = th.take(wait) else {
             return;
         };
-        if ba.map_id != self.map.id {
+        if job.map_id != self.map.id {
+            self.mapper.recycle(&mut job);
             return;
         }
-        super::local_mapping::apply_local_ba(&mut self.map, &ba, &self.camera, &self.pyramid);
-        let cfg = self.local_mapping_config();
-        self.mapper.process_back(&mut self.map, ba.kf, &cfg);
-        if let Some(k) = self.map.keyframes.get(&ba.kf) {
-            // The last frame was that keyframe: it follows its adjusted pose (as in sync mode).
+        self.finish_job(&mut job);
+    }
+
+    /// Applies a finished mapping job to the map (new points, local BA), then the rest of
+    /// the keyframe's local mapping (keyframe culling).
+    pub(super) fn finish_job(&mut self, job: &mut super::local_mapping::MappingJob) {
+        let mut new_pts = std::mem::take(&mut self.scratch.new_kf_points);
+        self.mapper.apply_job(
+            &mut self.map,
+            job,
+            &self.camera,
+            &self.pyramid,
+            &mut new_pts,
+        );
+        if let Some(k) = self.map.keyframes.get(&job.kf) {
+            // The last frame was that keyframe: it follows its adjusted pose and sees the
+            // points triangulated for it (as in sync mode).
             if k.t_ns == self.last.t_ns {
                 self.last.tcw = k.tcw;
+                for &(i, mp) in &new_pts {
+                    if let Some(slot) = self.last.points.get_mut(i as usize) {
+                        *slot = Some(mp);
+                    }
+                }
             }
         }
+        self.scratch.new_kf_points = new_pts;
+        let cfg = self.local_mapping_config();
+        self.mapper.process_back(&mut self.map, job.kf, &cfg);
         if self
             .ref_kf
             .is_some_and(|k| !self.map.keyframes.contains_key(&k))

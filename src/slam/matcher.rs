@@ -6,7 +6,10 @@ use super::frame::{hamming, Frame, ScalePyramid};
 use super::map::{KeyFrame, Map, MpId};
 use crate::features::Keypoint;
 use crate::geometry::Camera;
-use nalgebra::{Matrix3, Point2, Point3, Vector3};
+use nalgebra::{Point2, Point3};
+
+mod epipolar;
+pub use epipolar::{search_for_triangulation, EpiScratch, EpiView};
 
 /// Strict descriptor distance (ORB-SLAM `TH_LOW`).
 pub const TH_LOW: u32 = 50;
@@ -301,77 +304,6 @@ pub fn search_keyframe(kf: &KeyFrame, cur: &Frame, ratio: f64, out: &mut Vec<(u3
     orientation_filter(out, &kf.keypoints, &cur.keypoints);
 }
 
-/// Epipolar-guided matching of unmatched keypoints of `k1` and `k2` for triangulation.
-/// `r21`, `t21` map k1 camera coordinates into k2's. `max_sin` is the largest sine of the
-/// angle between a bearing and the epipolar plane at level 0. Returns pairs in `out`.
-pub fn search_for_triangulation(
-    k1: &KeyFrame,
-    k2: &KeyFrame,
-    r21: &Matrix3<f64>,
-    t21: &Vector3<f64>,
-    pyramid: &ScalePyramid,
-    max_sin: f64,
-    out: &mut Vec<(u32, u32)>,
-) {
-    /// Ratio test for triangulation matches.
-    const RATIO: f64 = 0.75;
-    /// Smallest angle (sine) between a bearing in k2 and the epipole: matches next to the
-    /// epipole triangulate badly (ORB-SLAM rejects them too).
-    const EPIPOLE_MIN_SIN: f64 = 0.01;
-    out.clear();
-    let tn = t21.norm();
-    if tn < 1e-12 {
-        return;
-    }
-    let e_dir = t21 / tn;
-    let mut best_for_2: Vec<(u32, u32)> = vec![(u32::MAX, u32::MAX); k2.keypoints.len()];
-    for (i, b1) in k1.bearings.iter().enumerate() {
-        if k1.points[i].is_some() || b1.norm_squared() < 0.5 {
-            continue;
-        }
-        let n = t21.cross(&(r21 * b1));
-        let nn = n.norm();
-        if nn < 1e-12 {
-            continue;
-        }
-        let n = n / nn;
-        let lvl1 = k1.keypoints[i].octave;
-        let d0 = &k1.descriptors[i];
-        let (mut best, mut second, mut bi) = (u32::MAX, u32::MAX, u32::MAX);
-        for (j, b2) in k2.bearings.iter().enumerate() {
-            if k2.points[j].is_some() {
-                continue;
-            }
-            let lvl2 = k2.keypoints[j].octave;
-            if lvl2.abs_diff(lvl1) > 1 {
-                continue;
-            }
-            if b2.dot(&n).abs() > max_sin * pyramid.factor(lvl2) {
-                continue;
-            }
-            if e_dir.cross(b2).norm() < EPIPOLE_MIN_SIN {
-                continue;
-            }
-            let d = hamming(d0, &k2.descriptors[j]);
-            if d < best {
-                second = best;
-                best = d;
-                bi = j as u32;
-            } else if d < second {
-                second = d;
-            }
-        }
-        if best <= TH_LOW && (best as f64) < RATIO * second as f64 {
-            let slot = &mut best_for_2[bi as usize];
-            if best < slot.0 {
-                *slot = (best, i as u32);
-            }
-        }
-    }
-    for (j, &(_, i)) in best_for_2.iter().enumerate() {
-        if i != u32::MAX {
-            out.push((i, j as u32));
-        }
-    }
-    orientation_filter(out, &k1.keypoints, &k2.keypoints);
-}
+#[cfg(test)]
+#[path = "tests/latency_epipolar.rs"]
+mod tests;

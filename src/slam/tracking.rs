@@ -64,6 +64,8 @@ pub struct Scratch {
     pub matched: Vec<MpId>,
     /// Keyframes by time (CAN scale correction).
     pub kf_times: Vec<(i64, KfId)>,
+    /// Points a finished mapping job created for its keyframe: (keypoint, point).
+    pub new_kf_points: Vec<(u32, MpId)>,
 }
 
 impl SlamBranch {
@@ -346,6 +348,7 @@ impl SlamBranch {
                     &self.pyramid,
                     &cfg,
                     &self.speed,
+                    true,
                 ),
                 None => {
                     self.mapper.process(
@@ -359,13 +362,17 @@ impl SlamBranch {
                     None
                 }
             };
-            let mut handed_off = false;
+            let mut left = None;
             if let (Some(job), Some(th)) = (job, self.mapping_thread.as_mut()) {
                 let frame = self.frame_index;
-                handed_off = th.submit(Box::new(job), frame);
+                left = th.submit(Box::new(job), frame).err();
             }
-            if self.mapping_thread.is_some() && !handed_off {
-                // Nothing to hand off (or no worker): finish the keyframe here.
+            if let Some(mut job) = left {
+                // The worker is gone: run the job here.
+                super::local_mapping::run_job(&self.camera, &self.pyramid, &mut job);
+                self.finish_job(&mut job);
+            } else if self.mapping_thread.is_some() && !self.mapping_busy() {
+                // Nothing handed off: finish the keyframe here.
                 self.mapper.process_back(&mut self.map, kf, &cfg);
             }
             // Local BA may have moved the keyframe: the frame follows it.

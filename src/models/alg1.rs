@@ -15,7 +15,7 @@ use super::sam2::{self, inner_point, Sam2};
 use crate::capture::Frame;
 use crate::perception::detect::{Detection, Detector};
 use crate::perception::encoder::DynamicBackends;
-use crate::perception::mat_util::mask_iou;
+use crate::perception::mat_util::{mask_iou_with, MaskExtent};
 use crate::perception::segment::{MaskTracker, ObjectMask, Segmenter};
 use anyhow::anyhow;
 use opencv::core::Mat;
@@ -121,6 +121,9 @@ impl Detector for GdinoDetector {
 pub struct Sam2Segmenter {
     sam: SharedSam2,
     scratch: sam2::ObjectMask,
+    /// Extents of the masks kept on this keyframe (reused): the duplicate test counts the
+    /// overlap of two masks' boxes only.
+    kept: Vec<MaskExtent>,
     name: String,
 }
 
@@ -130,6 +133,7 @@ impl Sam2Segmenter {
         Sam2Segmenter {
             sam,
             scratch: sam2::ObjectMask::default(),
+            kept: Vec::new(),
             name,
         }
     }
@@ -147,6 +151,7 @@ impl Segmenter for Sam2Segmenter {
         out: &mut Vec<ObjectMask>,
     ) -> anyhow::Result<()> {
         out.clear();
+        self.kept.clear();
         if boxes.is_empty() {
             return Ok(());
         }
@@ -159,9 +164,15 @@ impl Segmenter for Sam2Segmenter {
                 continue;
             }
             // Grounding DINO has no NMS: two queries on one object give the same mask twice.
+            // The decoder's box (x1, y1 exclusive) holds every set pixel: counted there only.
+            let b = self.scratch.bbox.map(|v| v as i32);
+            let ext = MaskExtent::in_rect(
+                &self.scratch.mask,
+                opencv::core::Rect::new(b[0], b[1], b[2] - b[0], b[3] - b[1]),
+            )?;
             let mut duplicate = false;
-            for kept in out.iter() {
-                if mask_iou(&kept.mask, &self.scratch.mask)? >= DUPLICATE_MASK_IOU {
+            for (kept, ke) in out.iter().zip(&self.kept) {
+                if mask_iou_with(&kept.mask, ke, &self.scratch.mask, &ext)? >= DUPLICATE_MASK_IOU {
                     duplicate = true;
                     break;
                 }
@@ -169,6 +180,7 @@ impl Segmenter for Sam2Segmenter {
             if duplicate {
                 continue;
             }
+            self.kept.push(ext);
             out.push(ObjectMask {
                 mask: std::mem::take(&mut self.scratch.mask),
                 area: self.scratch.area,

@@ -11,7 +11,7 @@
 //! (3) B(t) is drawn.
 
 use super::detect::{Detection, Detector};
-use super::mat_util::{ensure_u8, mask_iou};
+use super::mat_util::{ensure_u8, mask_iou_with, MaskExtent};
 use super::segment::{MaskTracker, ObjectMask, Segmenter};
 use crate::capture::Frame;
 use opencv::core::{Mat, Scalar};
@@ -71,6 +71,10 @@ pub struct KeyframePolicy {
     segs: Vec<ObjectMask>,
     /// Per tracked object: matched by this detection pass (reused buffer).
     matched: Vec<bool>,
+    /// Extents of the tracked masks and of the fresh segmentations on a detection frame
+    /// (reused buffers): the IoU of two masks is counted in the overlap of their boxes.
+    obj_ext: Vec<MaskExtent>,
+    seg_ext: Vec<MaskExtent>,
 }
 
 impl KeyframePolicy {
@@ -93,6 +97,8 @@ impl KeyframePolicy {
             boxes: Vec::new(),
             segs: Vec::new(),
             matched: Vec::new(),
+            obj_ext: Vec::new(),
+            seg_ext: Vec::new(),
         })
     }
 
@@ -135,10 +141,24 @@ impl KeyframePolicy {
             let n_tracked = self.objects.len();
             self.matched.clear();
             self.matched.resize(n_tracked, false);
-            for s in self.segs.drain(..) {
+            // One scan per mask for its extent; then each pair costs its boxes' overlap
+            // (nothing for disjoint objects), not a whole frame.
+            self.obj_ext.clear();
+            for o in &self.objects {
+                self.obj_ext.push(MaskExtent::of(&o.mask)?);
+            }
+            self.seg_ext.clear();
+            for s in &self.segs {
+                self.seg_ext.push(MaskExtent::of(&s.mask)?);
+            }
+            for (s, se) in self.segs.drain(..).zip(self.seg_ext.iter()) {
                 let mut best = (0.0, None);
-                for (j, o) in self.objects[..n_tracked].iter().enumerate() {
-                    let iou = mask_iou(&s.mask, &o.mask)?;
+                for (j, (o, oe)) in self.objects[..n_tracked]
+                    .iter()
+                    .zip(&self.obj_ext)
+                    .enumerate()
+                {
+                    let iou = mask_iou_with(&s.mask, se, &o.mask, oe)?;
                     if iou > best.0 {
                         best = (iou, Some(j));
                     }
@@ -146,6 +166,8 @@ impl KeyframePolicy {
                 match best {
                     (iou, Some(j)) if iou >= self.opts.new_object_iou && !self.matched[j] => {
                         self.objects[j] = s;
+                        // Later segmentations are compared with the replacement.
+                        self.obj_ext[j] = *se;
                         self.matched[j] = true;
                         rep.refreshed += 1;
                     }

@@ -5,6 +5,7 @@ use super::*;
 use crate::capture::replay::{ReplayMeta, ReplaySequence, ReplayWriter, FORMAT};
 use crate::geometry::CameraParams;
 use crate::perception::detect::ReplayDetector;
+use crate::perception::mat_util::mask_iou;
 use crate::perception::segment::{LkMaskTracker, LkOptions, ReplaySegmenter};
 use opencv::core::{self, Rect};
 use opencv::imgproc;

@@ -4,6 +4,8 @@
 //! and the mask warped by it. An object is lost when too few points follow, the warp has too
 //! few inliers, or the warped mask mostly leaves the image.
 
+use super::mat_util::ensure_u8;
+use super::nn_warp::NnWarp;
 use super::segment::{MaskTracker, ObjectMask};
 use crate::capture::Frame;
 use opencv::core::{self, Mat, Point2f, Scalar, Size, TermCriteria, Vector};
@@ -70,6 +72,7 @@ pub struct LkMaskTracker {
     to: Vector<Point2f>,
     inliers: Mat,
     warped: Mat,
+    nn_warp: NnWarp,
 }
 
 impl LkMaskTracker {
@@ -91,6 +94,7 @@ impl LkMaskTracker {
             to: Vector::new(),
             inliers: Mat::default(),
             warped: Mat::default(),
+            nn_warp: NnWarp::default(),
         }
     }
 
@@ -166,16 +170,18 @@ impl LkMaskTracker {
         if warp.empty() || (core::count_non_zero(&self.inliers)? as usize) < self.opts.min_points {
             return Ok(false);
         }
-        imgproc::warp_affine(
-            &m.mask,
-            &mut self.warped,
-            &warp,
-            m.mask.size()?,
-            imgproc::INTER_NEAREST,
-            core::BORDER_CONSTANT,
-            Scalar::all(0.0),
-        )?;
-        let area = core::count_non_zero(&self.warped)? as usize;
+        // Only where the object can land is warped and counted (a clear of the reused
+        // buffer, then the object's box): the same pixels as a whole-frame warpAffine.
+        ensure_u8(&mut self.warped, m.mask.rows(), m.mask.cols())?;
+        self.warped.set_to_def(&Scalar::all(0.0))?;
+        let roi = self
+            .nn_warp
+            .warp_mask(&m.mask, rect, &warp, &mut self.warped)?;
+        let area = if roi.width > 0 {
+            core::count_non_zero(&Mat::roi(&self.warped, roi)?)? as usize
+        } else {
+            0
+        };
         if (area as f32) < self.opts.min_area_kept * m.area as f32 {
             return Ok(false);
         }

@@ -16,6 +16,7 @@ pub mod labels;
 pub mod lk_tracker;
 pub mod mat_util;
 pub mod motion_split;
+pub mod nn_warp;
 pub mod quantize;
 pub mod segment;
 

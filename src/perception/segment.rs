@@ -6,7 +6,8 @@
 use super::detect::{box_iou, dynamic_components, Detection};
 use crate::capture::replay::ReplaySequence;
 use crate::capture::Frame;
-use opencv::core::{self, Mat, Scalar};
+use opencv::core::{self, Mat, Rect, Scalar};
+use opencv::prelude::*;
 
 pub use super::lk_tracker::{LkMaskTracker, LkOptions};
 
@@ -62,7 +63,9 @@ impl ReplaySegmenter {
 
 /// The replay s_seg: for each box, the connected component of `labels` (ids, with their
 /// boxes in `objects`) that it overlaps best by box IoU, as a mask appended to `out`; boxes
-/// that overlap none are skipped. Shared by the file-reading and the prefetched segmenters.
+/// that overlap none are skipped. Each object's box must hold its whole component (as
+/// `Components` gives it): the mask is compared inside that box only. Shared by the
+/// file-reading and the prefetched segmenters.
 pub fn masks_for_boxes(
     labels: &Mat,
     objects: &[(i32, [i32; 4])],
@@ -72,15 +75,24 @@ pub fn masks_for_boxes(
     for b in boxes {
         let best = objects
             .iter()
-            .map(|&(id, r)| (box_iou(r, b.bbox), id))
+            .map(|&(id, r)| (box_iou(r, b.bbox), id, r))
             .max_by(|x, y| x.0.total_cmp(&y.0));
-        let Some((iou, id)) = best else { continue };
+        let Some((iou, id, r)) = best else { continue };
         if iou <= 0.0 {
             continue;
         }
-        let mut mask = Mat::default();
-        core::compare(labels, &Scalar::all(f64::from(id)), &mut mask, core::CMP_EQ)?;
-        let area = core::count_non_zero(&mask)? as usize;
+        // The component lies in its box: the mask is compared there only (one zeroed
+        // frame-size buffer per object, no whole-frame compare per box).
+        let rect = Rect::new(r[0], r[1], r[2] - r[0], r[3] - r[1])
+            & Rect::new(0, 0, labels.cols(), labels.rows());
+        let mut mask = Mat::zeros(labels.rows(), labels.cols(), core::CV_8UC1)?.to_mat()?;
+        let mut area = 0;
+        if rect.width > 0 && rect.height > 0 {
+            let src = Mat::roi(labels, rect)?;
+            let mut dst = Mat::roi_mut(&mut mask, rect)?;
+            core::compare(&src, &Scalar::all(f64::from(id)), &mut dst, core::CMP_EQ)?;
+            area = core::count_non_zero(&dst)? as usize;
+        }
         out.push(ObjectMask { mask, area });
     }
     Ok(())

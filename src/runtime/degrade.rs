@@ -68,8 +68,12 @@ const LATE_FRAMES_TO_CLIMB: u32 = 3;
 /// Consecutive relaxed frames (latency under [`RELAX_FRACTION`] of the deadline) before
 /// stepping one rung down.
 const RELAXED_FRAMES_TO_DESCEND: u32 = 30;
-/// A frame is "relaxed" when its latency is below this fraction of the deadline.
-const RELAX_FRACTION: f64 = 0.6;
+/// A frame is "relaxed" when its latency is below this fraction of the deadline. At 0.6
+/// (30 ms of a 50 ms deadline) a healthy pipeline of four threads at 704², whose latency
+/// p50 is 27–33 ms, rarely saw 30 relaxed frames in a row: one overload put the ladder on
+/// its top rung for the rest of the drive (1408² highway, real-time: 118 of 300 frames
+/// dropped, rung 5 at the end). 0.8 keeps a 10 ms margin below the deadline.
+const RELAX_FRACTION: f64 = 0.8;
 
 /// The ladder controller, fed with each finished frame's latency.
 #[derive(Debug)]

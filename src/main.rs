@@ -36,9 +36,9 @@ enum Cmd {
 
 /// glibc malloc arenas the process may use (`M_ARENA_MAX`). glibc's default (8 per core)
 /// gives each pipeline thread an arena of its own whose freed memory stays with it: a 1408²
-/// replay's RSS climbed 18 % over its first 5 000 frames (275 → 325 MB) before levelling off;
-/// with 2 arenas it stayed within 1.1 % (259 → 262 MB). `MALLOC_ARENA_MAX` in the
-/// environment, when set, is left to glibc.
+/// replay's RSS climbed 18 % between frames 1 000 and 5 000 (275 → 325 MB) before levelling
+/// off; with 2 arenas it was level from frame 1 000 on (322 → 328 MB at frame 10 000).
+/// `MALLOC_ARENA_MAX` in the environment, when set, is left to glibc.
 const MALLOC_ARENAS: i32 = 2;
 
 /// Caps glibc's malloc arenas (see [`MALLOC_ARENAS`]); called before any thread starts.

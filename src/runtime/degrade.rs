@@ -15,7 +15,8 @@
 //! without locks. Every frame processed on a rung counts that rung's action in stats.json
 //! `degrade`, so nothing is shed silently.
 
-use std::sync::atomic::{AtomicU32, AtomicU8, Ordering};
+use std::sync::atomic::{AtomicU32, AtomicU64, AtomicU8, Ordering};
+use std::time::Instant;
 
 /// A rung of the ladder (0 = nothing shed).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
@@ -63,8 +64,14 @@ impl Rung {
     }
 }
 
-/// Consecutive late frames before climbing one rung.
+/// Consecutive late frames before climbing one rung...
 const LATE_FRAMES_TO_CLIMB: u32 = 3;
+/// ...spread over at least this long (ms): an overload, not one spike. At 704² the pipeline
+/// has ~5 ms of slack per frame, so the frames queued behind a single 100–150 ms spike are
+/// late too; counting frames alone, such a spike climbed rungs, and on the 1408² highway in
+/// real time the ladder then ran `reuse_depth` / `lengthen_k` on most frames and the world
+/// branch lost its map 2–4 times (one map with the ladder off).
+const LATE_MS_TO_CLIMB: f64 = 400.0;
 /// Consecutive relaxed frames (latency under [`RELAX_FRACTION`] of the deadline) before
 /// stepping one rung down.
 const RELAXED_FRAMES_TO_DESCEND: u32 = 30;
@@ -80,9 +87,12 @@ const RELAX_FRACTION: f64 = 0.8;
 pub struct DegradeLadder {
     rung: AtomicU8,
     late: AtomicU32,
+    /// When the current run of late frames began (ns since `base`).
+    late_since_ns: AtomicU64,
     relaxed: AtomicU32,
     deadline_ms: f64,
     enabled: bool,
+    base: Instant,
 }
 
 impl DegradeLadder {
@@ -91,9 +101,11 @@ impl DegradeLadder {
         DegradeLadder {
             rung: AtomicU8::new(0),
             late: AtomicU32::new(0),
+            late_since_ns: AtomicU64::new(0),
             relaxed: AtomicU32::new(0),
             deadline_ms,
             enabled,
+            base: Instant::now(),
         }
     }
 
@@ -123,15 +135,30 @@ impl DegradeLadder {
     /// Feeds one finished frame's latency; returns the rung after the update. Called by one
     /// thread (the last stage group), read by all.
     pub fn observe(&self, latency_ms: f64) -> Rung {
+        self.observe_at(latency_ms, Instant::now())
+    }
+
+    /// [`DegradeLadder::observe`] for a frame finished at `now`. A rung is climbed after
+    /// [`LATE_FRAMES_TO_CLIMB`] late frames in a row spanning [`LATE_MS_TO_CLIMB`]; one
+    /// step down after [`RELAXED_FRAMES_TO_DESCEND`] relaxed frames in a row.
+    pub fn observe_at(&self, latency_ms: f64, now: Instant) -> Rung {
         if !self.enabled {
             return Rung::Normal;
         }
+        let now_ns = now.saturating_duration_since(self.base).as_nanos() as u64;
         let cur = self.rung.load(Ordering::Relaxed);
         if latency_ms > self.deadline_ms {
             self.relaxed.store(0, Ordering::Relaxed);
             let late = self.late.fetch_add(1, Ordering::Relaxed) + 1;
-            if late >= LATE_FRAMES_TO_CLIMB && cur < Rung::TOP as u8 {
+            if late == 1 {
+                self.late_since_ns.store(now_ns, Ordering::Relaxed);
+            }
+            let since = self.late_since_ns.load(Ordering::Relaxed);
+            let span_ms = now_ns.saturating_sub(since) as f64 / 1e6;
+            if late >= LATE_FRAMES_TO_CLIMB && span_ms >= LATE_MS_TO_CLIMB && cur < Rung::TOP as u8
+            {
                 self.rung.store(cur + 1, Ordering::Relaxed);
+                // The next rung needs an overload of its own.
                 self.late.store(0, Ordering::Relaxed);
             }
         } else {
@@ -154,25 +181,34 @@ impl DegradeLadder {
 mod tests {
     use super::*;
 
+    /// Frames `dt_ms` apart from `t0`.
+    fn feed(l: &DegradeLadder, t: &mut Instant, dt_ms: u64, latency_ms: f64, n: u32) -> Rung {
+        let mut r = l.rung();
+        for _ in 0..n {
+            *t += std::time::Duration::from_millis(dt_ms);
+            r = l.observe_at(latency_ms, *t);
+        }
+        r
+    }
+
     #[test]
     fn climbs_under_load_and_recovers() {
         let l = DegradeLadder::new(33.0, true);
-        for _ in 0..LATE_FRAMES_TO_CLIMB - 1 {
-            assert_eq!(l.observe(80.0), Rung::Normal);
-        }
-        assert_eq!(l.observe(80.0), Rung::ReuseDepth);
-        for _ in 0..100 {
-            l.observe(80.0);
-        }
+        let mut t = Instant::now();
+        // Late frames, but over less than LATE_MS_TO_CLIMB: a spike, not an overload.
+        assert_eq!(feed(&l, &mut t, 33, 80.0, 10), Rung::Normal);
+        assert_eq!(feed(&l, &mut t, 33, 10.0, 1), Rung::Normal);
+        // Late for longer: one rung per LATE_MS_TO_CLIMB.
+        let frames = (LATE_MS_TO_CLIMB / 33.0).ceil() as u32 + 1;
+        assert_eq!(feed(&l, &mut t, 33, 80.0, frames), Rung::ReuseDepth);
+        // Few frames get through a heavy overload, far apart: they still climb.
+        assert_eq!(feed(&l, &mut t, 150, 400.0, 4), Rung::LengthenK);
+        feed(&l, &mut t, 33, 80.0, 1000);
         assert_eq!(l.rung(), Rung::TOP, "stays at the top while late");
         // Between relax and deadline: holds.
-        for _ in 0..100 {
-            l.observe(30.0);
-        }
+        feed(&l, &mut t, 33, 30.0, 100);
         assert_eq!(l.rung(), Rung::TOP);
-        for _ in 0..RELAXED_FRAMES_TO_DESCEND * 5 {
-            l.observe(5.0);
-        }
+        feed(&l, &mut t, 33, 5.0, RELAXED_FRAMES_TO_DESCEND * 5);
         assert_eq!(l.rung(), Rung::Normal);
     }
 

@@ -104,16 +104,6 @@ impl FinalTrajectory {
         }
         t
     }
-
-    /// Number of frames recorded.
-    pub fn len(&self) -> usize {
-        self.records.len()
-    }
-
-    /// Whether no frame was recorded.
-    pub fn is_empty(&self) -> bool {
-        self.records.is_empty()
-    }
 }
 
 #[cfg(test)]

@@ -11,22 +11,7 @@ use crate::slam::frame::Frame;
 use crate::slam::mapping_thread::MappingThread;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 
-/// A small deterministic generator (xorshift).
-struct Rng(u64);
-impl Rng {
-    fn next(&mut self) -> u64 {
-        self.0 ^= self.0 << 13;
-        self.0 ^= self.0 >> 7;
-        self.0 ^= self.0 << 17;
-        self.0
-    }
-    fn unit(&mut self) -> f64 {
-        (self.next() >> 11) as f64 / (1u64 << 53) as f64
-    }
-    fn sym(&mut self) -> f64 {
-        2.0 * self.unit() - 1.0
-    }
-}
+use crate::synth::rng::SplitMix64 as Rng;
 
 fn camera() -> Camera {
     Camera::pinhole(640, 480, 500.0, 500.0, 320.0, 240.0)
@@ -37,16 +22,22 @@ fn camera() -> Camera {
 fn three_keyframe_map() -> Map {
     let cam = camera();
     let pyramid = ScalePyramid::new(1.2, 8);
-    let mut rng = Rng(0x2545_f491_4f6c_dd1d);
+    let mut rng = Rng::new(0x2545_f491_4f6c_dd1d);
     let n = 900;
     let pts: Vec<Vector3<f64>> = (0..n)
-        .map(|_| Vector3::new(rng.sym() * 6.0, rng.sym() * 4.0, 6.0 + rng.unit() * 14.0))
+        .map(|_| {
+            Vector3::new(
+                rng.range(-1.0, 1.0) * 6.0,
+                rng.range(-1.0, 1.0) * 4.0,
+                6.0 + rng.next_f64() * 14.0,
+            )
+        })
         .collect();
     let descs: Vec<Descriptor> = (0..n)
-        .map(|_| std::array::from_fn(|_| rng.next() as u8))
+        .map(|_| std::array::from_fn(|_| rng.next_u64() as u8))
         .collect();
-    let octaves: Vec<u8> = (0..n).map(|_| (rng.next() % 3) as u8).collect();
-    let angles: Vec<f32> = (0..n).map(|_| (rng.unit() * 360.0) as f32).collect();
+    let octaves: Vec<u8> = (0..n).map(|_| (rng.next_u64() % 3) as u8).collect();
+    let angles: Vec<f32> = (0..n).map(|_| (rng.next_f64() * 360.0) as f32).collect();
     let mut map = Map::new(0);
     let mut mp_of: Vec<Option<MpId>> = vec![None; n];
     for k in 0..3 {
@@ -61,12 +52,15 @@ fn three_keyframe_map() -> Map {
             let Some(px) = cam.project(&xc.coords) else {
                 continue;
             };
-            let (u, v) = (px.x + 0.3 * rng.sym(), px.y + 0.3 * rng.sym());
+            let (u, v) = (
+                px.x + 0.3 * rng.range(-1.0, 1.0),
+                px.y + 0.3 * rng.range(-1.0, 1.0),
+            );
             if !(0.0..640.0).contains(&u) || !(0.0..480.0).contains(&v) {
                 continue;
             }
             let mut d = descs[p];
-            let bit = rng.next() % 256;
+            let bit = rng.next_u64() % 256;
             d[(bit / 8) as usize] ^= 1 << (bit % 8);
             f.keypoints.push(Keypoint {
                 x: u as f32,

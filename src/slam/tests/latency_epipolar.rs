@@ -6,22 +6,7 @@ use super::*;
 use crate::features::Descriptor;
 use nalgebra::{Matrix3, Rotation3, Unit, Vector3};
 
-/// A small deterministic generator (xorshift).
-struct Rng(u64);
-impl Rng {
-    fn next(&mut self) -> u64 {
-        self.0 ^= self.0 << 13;
-        self.0 ^= self.0 >> 7;
-        self.0 ^= self.0 << 17;
-        self.0
-    }
-    fn unit(&mut self) -> f64 {
-        (self.next() >> 11) as f64 / (1u64 << 53) as f64
-    }
-    fn sym(&mut self) -> f64 {
-        2.0 * self.unit() - 1.0
-    }
-}
+use crate::synth::rng::SplitMix64 as Rng;
 
 /// The plain double loop the grouped search replaced (every pair, every test).
 fn reference(
@@ -82,8 +67,8 @@ fn reference(
 
 fn keypoint(rng: &mut Rng, octave: u8, angle: f32) -> Keypoint {
     Keypoint {
-        x: (rng.unit() * 640.0) as f32,
-        y: (rng.unit() * 480.0) as f32,
+        x: (rng.next_f64() * 640.0) as f32,
+        y: (rng.next_f64() * 480.0) as f32,
         octave,
         angle,
         response: 1.0,
@@ -92,7 +77,12 @@ fn keypoint(rng: &mut Rng, octave: u8, angle: f32) -> Keypoint {
 }
 
 fn noisy(rng: &mut Rng, b: Vector3<f64>, sigma: f64) -> Vector3<f64> {
-    (b + Vector3::new(rng.sym(), rng.sym(), rng.sym()) * sigma).normalize()
+    (b + Vector3::new(
+        rng.range(-1.0, 1.0),
+        rng.range(-1.0, 1.0),
+        rng.range(-1.0, 1.0),
+    ) * sigma)
+        .normalize()
 }
 
 #[test]
@@ -100,14 +90,22 @@ fn windowed_epipolar_search_gives_the_pairs_of_the_plain_double_loop() {
     let pyramid = ScalePyramid::new(1.2, 8);
     let mut total = 0;
     for seed in 1..=12u64 {
-        let mut rng = Rng(0x9e37_79b9_7f4a_7c15 ^ seed);
-        let axis = Unit::new_normalize(Vector3::new(rng.sym(), rng.sym(), rng.sym()));
-        let r21 = *Rotation3::from_axis_angle(&axis, 0.05 * rng.sym()).matrix();
+        let mut rng = Rng::new(0x9e37_79b9_7f4a_7c15 ^ seed);
+        let axis = Unit::new_normalize(Vector3::new(
+            rng.range(-1.0, 1.0),
+            rng.range(-1.0, 1.0),
+            rng.range(-1.0, 1.0),
+        ));
+        let r21 = *Rotation3::from_axis_angle(&axis, 0.05 * rng.range(-1.0, 1.0)).matrix();
         // Odd seeds move sideways, even ones forward (the epipole inside the view).
         let t21 = if seed % 2 == 1 {
-            Vector3::new(rng.sym(), 0.2 * rng.sym(), 0.3 * rng.sym())
+            Vector3::new(
+                rng.range(-1.0, 1.0),
+                0.2 * rng.range(-1.0, 1.0),
+                0.3 * rng.range(-1.0, 1.0),
+            )
         } else {
-            Vector3::new(0.1 * rng.sym(), 0.1 * rng.sym(), 1.0)
+            Vector3::new(0.1 * rng.range(-1.0, 1.0), 0.1 * rng.range(-1.0, 1.0), 1.0)
         };
         // A narrow and a wide-angle focal length (band widths 0.004 and 0.013 at level 0).
         let max_sin = if seed % 3 == 0 {
@@ -120,24 +118,28 @@ fn windowed_epipolar_search_gives_the_pairs_of_the_plain_double_loop() {
         let (mut b1, mut b2) = (Vec::new(), Vec::new());
         // True correspondences (a few bits of descriptor noise, bearing noise around the
         // epipolar tolerance), some sharing a descriptor (ties), and distractors.
-        let shared: Descriptor = std::array::from_fn(|_| rng.next() as u8);
+        let shared: Descriptor = std::array::from_fn(|_| rng.next_u64() as u8);
         for p in 0..400usize {
-            let x = Vector3::new(rng.sym() * 4.0, rng.sym() * 3.0, 2.0 + rng.unit() * 20.0);
+            let x = Vector3::new(
+                rng.range(-1.0, 1.0) * 4.0,
+                rng.range(-1.0, 1.0) * 3.0,
+                2.0 + rng.next_f64() * 20.0,
+            );
             let mut d: Descriptor = if p.is_multiple_of(37) {
                 shared
             } else {
-                std::array::from_fn(|_| rng.next() as u8)
+                std::array::from_fn(|_| rng.next_u64() as u8)
             };
-            let octave = (rng.next() % 5) as u8;
-            let angle = (rng.unit() * 360.0) as f32;
+            let octave = (rng.next_u64() % 5) as u8;
+            let angle = (rng.next_f64() * 360.0) as f32;
             k1.push(keypoint(&mut rng, octave, angle));
             d1.push(d);
             b1.push(noisy(&mut rng, x.normalize(), 0.002));
-            for _ in 0..(rng.next() % 8) {
-                let bit = rng.next() % 256;
+            for _ in 0..(rng.next_u64() % 8) {
+                let bit = rng.next_u64() % 256;
                 d[(bit / 8) as usize] ^= 1 << (bit % 8);
             }
-            let o2 = (octave as i64 + (rng.next() % 3) as i64 - 1).clamp(0, 7) as u8;
+            let o2 = (octave as i64 + (rng.next_u64() % 3) as i64 - 1).clamp(0, 7) as u8;
             k2.push(keypoint(&mut rng, o2, angle + 12.0));
             let b_true = noisy(&mut rng, (r21 * x + t21).normalize(), 0.002);
             // A decoy next to the true match: a similar descriptor, its bearing just inside
@@ -146,11 +148,11 @@ fn windowed_epipolar_search_gives_the_pairs_of_the_plain_double_loop() {
             let n = t21.cross(&(r21 * b1[p])).normalize();
             let q = (b_true - n * b_true.dot(&n)).normalize();
             let th = max_sin * pyramid.factor(o2);
-            let sin_a = th * (0.8 + 0.4 * rng.unit());
+            let sin_a = th * (0.8 + 0.4 * rng.next_f64());
             let b_decoy = q * (1.0 - sin_a * sin_a).sqrt() + n * sin_a;
             let mut dd = d;
-            for _ in 0..(3 + rng.next() % 6) {
-                let bit = rng.next() % 256;
+            for _ in 0..(3 + rng.next_u64() % 6) {
+                let bit = rng.next_u64() % 256;
                 dd[(bit / 8) as usize] ^= 1 << (bit % 8);
             }
             d2.push(d);
@@ -160,19 +162,19 @@ fn windowed_epipolar_search_gives_the_pairs_of_the_plain_double_loop() {
             b2.push(b_decoy);
         }
         for _ in 0..300 {
-            let b = Vector3::new(rng.sym(), rng.sym(), 1.0).normalize();
-            let octave = (rng.next() % 5) as u8;
+            let b = Vector3::new(rng.range(-1.0, 1.0), rng.range(-1.0, 1.0), 1.0).normalize();
+            let octave = (rng.next_u64() % 5) as u8;
             k2.push(keypoint(&mut rng, octave, 0.0));
-            d2.push(std::array::from_fn(|_| rng.next() as u8));
+            d2.push(std::array::from_fn(|_| rng.next_u64() as u8));
             b2.push(b);
         }
         // A keypoint the camera model could not unproject.
         b2[5] = Vector3::zeros();
         let m1: Vec<bool> = (0..k1.len())
-            .map(|_| rng.next().is_multiple_of(5))
+            .map(|_| rng.next_u64().is_multiple_of(5))
             .collect();
         let m2: Vec<bool> = (0..k2.len())
-            .map(|_| rng.next().is_multiple_of(5))
+            .map(|_| rng.next_u64().is_multiple_of(5))
             .collect();
         let v1 = EpiView {
             keypoints: &k1,

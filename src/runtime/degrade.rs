@@ -3,8 +3,9 @@
 //!
 //! Rungs, in order (each includes the ones before):
 //! 1. `reuse_depth` — the depth stage reuses the last depth map instead of computing one
-//!    (replay: the source does not decode it; a model is not run); Alg. 1 and Alg. 2 still
-//!    run, so B(t) stays fresh (counter `reuse_depth_frames`);
+//!    (replay: the source does not decode it; a model is not run), for at most
+//!    [`MAX_DEPTH_REUSE`] frames in a row, then takes a fresh one; Alg. 1 and Alg. 2 still
+//!    run, so B(t) stays fresh (counters `reuse_depth_frames`, `reuse_depth_refreshed`);
 //! 2. `lengthen_k` — Alg. 1's detection interval K is doubled, and restored when the ladder
 //!    steps below this rung (counters `lengthen_k_frames`, `_engaged`, `_restored`);
 //! 3. `lower_features` — each context's feature budget is halved;
@@ -82,6 +83,13 @@ const RELAXED_FRAMES_TO_DESCEND: u32 = 30;
 /// dropped, rung 5 at the end). 0.8 keeps a 10 ms margin below the deadline.
 const RELAX_FRACTION: f64 = 0.8;
 
+/// On the `reuse_depth` rung, at most this many frames in a row reuse the last depth map;
+/// the next one gets a fresh map. The split follows the head: a map reused for as long as
+/// the rung is in force (seconds, under a sustained overload) puts the window edge, and the
+/// world's features near it, where the head was. With 2, the split is at most 2 frames
+/// (67 ms at 30 FPS) old and two thirds of the depth work is still shed.
+pub const MAX_DEPTH_REUSE: u32 = 2;
+
 /// The ladder controller, fed with each finished frame's latency.
 #[derive(Debug)]
 pub struct DegradeLadder {
@@ -90,6 +98,8 @@ pub struct DegradeLadder {
     /// When the current run of late frames began (ns since `base`).
     late_since_ns: AtomicU64,
     relaxed: AtomicU32,
+    /// Frames in a row that have reused the depth map ([`DegradeLadder::reuse_depth_now`]).
+    depth_reuse_run: AtomicU32,
     deadline_ms: f64,
     enabled: bool,
     base: Instant,
@@ -103,6 +113,7 @@ impl DegradeLadder {
             late: AtomicU32::new(0),
             late_since_ns: AtomicU64::new(0),
             relaxed: AtomicU32::new(0),
+            depth_reuse_run: AtomicU32::new(0),
             deadline_ms,
             enabled,
             base: Instant::now(),
@@ -117,6 +128,22 @@ impl DegradeLadder {
     /// Whether `r`'s action is in force now.
     pub fn at_least(&self, r: Rung) -> bool {
         self.rung() >= r
+    }
+
+    /// Whether the next frame reuses the last depth map: on the `reuse_depth` rung, yes for
+    /// up to [`MAX_DEPTH_REUSE`] frames in a row, then one fresh map. Called once per frame,
+    /// by the thread that reads frames in (the decision then travels with the frame as
+    /// [`crate::capture::SourceAux::skip_depth`]).
+    pub fn reuse_depth_now(&self) -> bool {
+        if !self.at_least(Rung::ReuseDepth) {
+            self.depth_reuse_run.store(0, Ordering::Relaxed);
+            return false;
+        }
+        let run = self.depth_reuse_run.load(Ordering::Relaxed);
+        let reuse = run < MAX_DEPTH_REUSE;
+        self.depth_reuse_run
+            .store(if reuse { run + 1 } else { 0 }, Ordering::Relaxed);
+        reuse
     }
 
     /// Puts the ladder on rung `r` (tests; an operator override). The controller goes on
@@ -189,6 +216,21 @@ mod tests {
             r = l.observe_at(latency_ms, *t);
         }
         r
+    }
+
+    #[test]
+    fn depth_is_reused_for_at_most_two_frames_in_a_row() {
+        let l = DegradeLadder::new(33.0, true);
+        assert!(!l.reuse_depth_now(), "not on the rung");
+        l.set_rung(Rung::LengthenK);
+        let got: Vec<bool> = (0..7).map(|_| l.reuse_depth_now()).collect();
+        assert_eq!(got, [true, true, false, true, true, false, true]);
+        l.set_rung(Rung::Normal);
+        assert!(!l.reuse_depth_now());
+        // The run starts again when the rung is back.
+        l.set_rung(Rung::ReuseDepth);
+        assert_eq!((l.reuse_depth_now(), l.reuse_depth_now()), (true, true));
+        assert!(!l.reuse_depth_now());
     }
 
     #[test]

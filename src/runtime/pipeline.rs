@@ -346,8 +346,9 @@ fn run_source(
             Some(p) => p,
             None => Box::new(Packet::empty()),
         };
-        // On the `reuse_depth` rung the last depth map stands in: the source need not decode one.
-        p.aux.skip_depth = opts.ladder.at_least(Rung::ReuseDepth);
+        // On the `reuse_depth` rung the last depth map stands in (for up to MAX_DEPTH_REUSE
+        // frames in a row): the source need not decode one. The stages honour this decision.
+        p.aux.skip_depth = opts.ladder.reuse_depth_now();
         let t = Instant::now();
         if opts.work_size.is_some() {
             // The source decodes into the native-size buffers kept from the last frame.

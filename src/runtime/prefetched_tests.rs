@@ -105,13 +105,21 @@ fn lengthen_k_rung_doubles_the_interval_and_restores_it() {
         let mut src = ReplaySource::new(seq.clone()).with_aux(true, true);
         let (mut p, mut stats) = (Packet::empty(), RunStats::default());
         let mut i = 0;
-        while fill(&mut src, &mut p, i) {
-            // Rung in force for the first 40 frames, then back to normal.
-            ladder.set_rung(if i < 40 {
+        loop {
+            // Rung in force for the first 40 frames, then back to normal; the depth decision
+            // is made before the frame is read, as the pipeline does.
+            let r = if i < 40 {
                 rung.unwrap_or(Rung::Normal)
             } else {
                 Rung::Normal
-            });
+            };
+            if ladder.rung() != r {
+                ladder.set_rung(r);
+            }
+            p.aux.skip_depth = ladder.reuse_depth_now();
+            if !fill(&mut src, &mut p, i) {
+                break;
+            }
             stage.process(&mut p, &mut stats).unwrap();
             i += 1;
         }
@@ -131,11 +139,9 @@ fn lengthen_k_rung_doubles_the_interval_and_restores_it() {
     assert_eq!(long.get("lengthen_k_frames"), Some(&40));
     assert_eq!(long.get("lengthen_k_engaged"), Some(&1));
     assert_eq!(long.get("lengthen_k_restored"), Some(&1));
-    // Rung 2 includes rung 1: depth is reused (no new map taken) on those frames.
-    assert_eq!(
-        long.get("reuse_depth_frames"),
-        Some(&39),
-        "the first frame has no map to reuse"
-    );
+    // Rung 2 includes rung 1: depth is reused (no new map taken) on two frames of every
+    // three of those 40: 27, less frames 0 and 1, which have no map to reuse yet.
+    assert_eq!(long.get("reuse_depth_frames"), Some(&25));
+    assert_eq!(long.get("reuse_depth_refreshed"), Some(&13));
     assert_eq!(normal.get("lengthen_k_frames"), None);
 }

@@ -196,7 +196,7 @@ impl PerceptionStage {
             return;
         };
         let mut d = slot.lock().unwrap_or_else(|e| e.into_inner());
-        if d.valid && (reuse || (p.aux.skip_depth && !p.aux.has_depth)) {
+        if d.valid && reuse {
             stats.count("reuse_depth_frames", 1);
         } else {
             std::mem::swap(&mut d.mm, &mut p.aux.depth_mm);
@@ -210,7 +210,12 @@ impl Stage for PerceptionStage {
         "perception"
     }
     fn process(&mut self, p: &mut Packet, stats: &mut RunStats) -> anyhow::Result<StageOutcome> {
-        let reuse = self.ladder.at_least(Rung::ReuseDepth);
+        // Decided where the frame came in (`DegradeLadder::reuse_depth_now`), so that the
+        // source and this stage agree on it.
+        let reuse = p.aux.skip_depth;
+        if !reuse && self.ladder.at_least(Rung::ReuseDepth) {
+            stats.count("reuse_depth_refreshed", 1);
+        }
         self.apply_interval_k(stats);
         self.take_depth(p, reuse, stats);
         if let Some(slot) = &self.label_slot {

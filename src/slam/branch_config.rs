@@ -152,8 +152,8 @@ impl Default for BranchConfig {
 
 impl BranchConfig {
     /// The defaults for a context. Both branches accept a lower initial parallax than
-    /// ORB-SLAM's 1° and, when the model chosen by `R_H` is rejected, also check the other
-    /// one:
+    /// ORB-SLAM's 1° (the cabin 0.5°, the world 0.75°) and the cabin, when the model chosen
+    /// by `R_H` is rejected, also checks the other one:
     /// - the cabin: a head translates by centimetres in front of a cabin ≈ 1 m away, so 1°
     ///   takes seconds to build up, and the homography's two-fold decomposition is ambiguous
     ///   on the near-planar dashboard seen under mostly rotation (the essential matrix
@@ -162,9 +162,10 @@ impl BranchConfig {
     ///   lower image) the homography wins `R_H` but its decomposition is ambiguous, while the
     ///   essential matrix reaches only 0.5–0.8° before the reference frame's matches run out
     ///   (measured on `synth --preset highway`: with ORB-SLAM's rules the world branch
-    ///   initialised at frame 8 on a poor homography and was lost at frame 39).
+    ///   initialised at frame 8 on a poor homography and was lost at frame 39); below 0.75°
+    ///   its first reconstruction can be ill-conditioned (see `EXTRA_INIT_PARALLAX_DEG`).
     pub fn for_context(context: Context) -> Self {
-        /// Initial parallax for both branches, degrees.
+        /// Initial parallax of the cabin branch, degrees (the world's: below).
         const INIT_PARALLAX_DEG: f64 = 0.5;
         /// World branch: seconds lost before a new map. Driving forward rarely returns to a
         /// mapped place, so relocalisation seldom succeeds (highway, runtime features: lost
@@ -183,6 +184,15 @@ impl BranchConfig {
         /// Sim(3)-aligned ATE was 6.4 % (CAN: 4.0 %); without it 0.5 % (CAN: 0.4 %), urban
         /// and highway still initialise within 2 frames.
         const EXTRA_TRY_OTHER_MODEL: bool = false;
+        /// World branch: initial parallax, degrees. At 0.5° the 1408² highway's world map
+        /// started at frame 1, on a 1 m baseline to scenery ~50 m away: the translation
+        /// direction of its first 45 frames was 30–55° off and the rotation drifted 29° in
+        /// 1.4 s (Sim(3) ATE 2.4 %, rotation 8.8°; with CAN 0.15 %, 0.36°). At 0.75° it starts
+        /// at frame 2: 0.83 %, 0.20° (CAN: 0.10 %, 0.23°). The other five synthetic drives
+        /// (urban, garage at 1408²; all three at 480²) start at the same frame as with 0.5°
+        /// and give the same trajectories. 1.0° also started the 480² drives one frame later
+        /// and lost the 480² highway's map once with CAN (26 % ATE).
+        const EXTRA_INIT_PARALLAX_DEG: f64 = 0.75;
         let base = BranchConfig {
             init_min_parallax_deg: INIT_PARALLAX_DEG,
             init_try_other_model: true,
@@ -194,6 +204,7 @@ impl BranchConfig {
                 new_map_after_s: EXTRA_NEW_MAP_AFTER_S,
                 min_inliers: EXTRA_MIN_INLIERS,
                 init_try_other_model: EXTRA_TRY_OTHER_MODEL,
+                init_min_parallax_deg: EXTRA_INIT_PARALLAX_DEG,
                 ..base
             },
         }

@@ -437,51 +437,58 @@ fn bad_input_never_panics_nor_reports_invented_poses() {
 
 /// Tracking cost per frame at ≈ 1 000 features (run on demand, release):
 /// `cargo test --release --lib slam::tests::synthetic::tracking_cost -- --ignored --nocapture`.
-/// Prints the median and the 90th percentile; asserts only that tracking held.
+/// Measured twice: local mapping in `track` (`sync`), and on its worker as in real time
+/// (`when_ready`: a keyframe frame then costs the tracking thread only the keyframe's
+/// insertion). Prints the median and the 90th percentile; asserts only that tracking held.
 #[test]
 #[ignore = "timing measurement (release only); figures in issue 5's note, never a timed assertion"]
 fn tracking_cost_at_1000_features() {
-    let cam = camera();
-    let sc = scene(2000, 7);
-    let mut rng = Rng::new(99);
-    let mut b = SlamBranch::new(
-        "extra",
-        Context::Extra,
-        cam.clone(),
-        BranchConfig::default(),
-    )
-    .unwrap();
-    let gray = opencv::core::Mat::default();
-    let mut f = Features::default();
-    let mut out = TrackOutput::default();
-    let mut all = Vec::new();
-    let mut kf_frames = Vec::new();
-    let mut nfeat = 0;
-    for k in 0..90usize {
-        render(&sc, &cam, &gt_pose(k), &mut rng, &mut f);
-        nfeat += f.len();
-        let kfs = b.stats().keyframes;
-        let t0 = std::time::Instant::now();
-        b.track(k as i64 * 33_333_333, &gray, &f, &mut out).unwrap();
-        let dt = t0.elapsed().as_secs_f64() * 1e3;
-        if out.state == TrackingState::Ok {
-            if b.stats().keyframes > kfs {
-                kf_frames.push(dt);
-            } else {
-                all.push(dt);
+    use crate::slam::mapping_thread::LocalMappingMode;
+    for mode in [LocalMappingMode::Sync, LocalMappingMode::WhenReady] {
+        let cam = camera();
+        let sc = scene(2000, 7);
+        let mut rng = Rng::new(99);
+        let mut b = SlamBranch::new(
+            "extra",
+            Context::Extra,
+            cam.clone(),
+            BranchConfig::default(),
+        )
+        .unwrap();
+        b.set_local_mapping(mode).unwrap();
+        let gray = opencv::core::Mat::default();
+        let mut f = Features::default();
+        let mut out = TrackOutput::default();
+        let mut all = Vec::new();
+        let mut kf_frames = Vec::new();
+        let mut nfeat = 0;
+        for k in 0..90usize {
+            render(&sc, &cam, &gt_pose(k), &mut rng, &mut f);
+            nfeat += f.len();
+            let kfs = b.stats().keyframes;
+            let t0 = std::time::Instant::now();
+            b.track(k as i64 * 33_333_333, &gray, &f, &mut out).unwrap();
+            let dt = t0.elapsed().as_secs_f64() * 1e3;
+            if out.state == TrackingState::Ok {
+                if b.stats().keyframes > kfs {
+                    kf_frames.push(dt);
+                } else {
+                    all.push(dt);
+                }
             }
         }
+        all.sort_by(f64::total_cmp);
+        kf_frames.sort_by(f64::total_cmp);
+        eprintln!(
+            "tracking cost ({mode:?} local mapping): {:.0} features/frame; frames without keyframe: median {:.2} ms, p90 {:.2} ms (n={}); keyframe frames: median {:.2} ms, max {:.2} ms (n={})",
+            nfeat as f64 / 90.0,
+            all[all.len() / 2],
+            all[all.len() * 9 / 10],
+            all.len(),
+            kf_frames.get(kf_frames.len() / 2).copied().unwrap_or(0.0),
+            kf_frames.last().copied().unwrap_or(0.0),
+            kf_frames.len()
+        );
+        assert!(all.len() + kf_frames.len() >= 80, "{mode:?}");
     }
-    all.sort_by(f64::total_cmp);
-    kf_frames.sort_by(f64::total_cmp);
-    eprintln!(
-        "tracking cost: {:.0} features/frame; frames without keyframe: median {:.2} ms, p90 {:.2} ms (n={}); keyframe frames (tracking + local mapping): median {:.2} ms (n={})",
-        nfeat as f64 / 90.0,
-        all[all.len() / 2],
-        all[all.len() * 9 / 10],
-        all.len(),
-        kf_frames.get(kf_frames.len() / 2).copied().unwrap_or(0.0),
-        kf_frames.len()
-    );
-    assert!(all.len() + kf_frames.len() >= 80);
 }

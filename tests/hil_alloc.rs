@@ -4,8 +4,9 @@
 //! figure (start-up and warm-up cancel out). Counts Rust allocations only (OpenCV's own
 //! C++ buffers are reused `Mat`s and do not go through this allocator). A measurement, so
 //! `#[ignore]`d; run with `cargo test --release --test hil_alloc -- --ignored --nocapture`.
-//! With `HIL_ALLOC_SITES=N` it also prints the call sites of every N-th allocation of the
-//! longer run, most frequent first (for finding what still allocates).
+//! With `HIL_ALLOC_SITES=N` it also samples the call sites of every N-th allocation of both
+//! two runs, and per site the steady-state rate (difference of the two runs' samples over the
+//! difference in frames), most frequent first (for finding what still allocates).
 
 mod hil_common;
 use hil_common::*;
@@ -94,13 +95,18 @@ fn allocations_per_frame_after_warm_up() {
         .unwrap_or(0);
     SAMPLE.store(sample, Ordering::Relaxed);
     let mut counts = Vec::new();
+    let mut runs_sites: Vec<Vec<std::backtrace::Backtrace>> = Vec::new();
     for (i, n) in [40usize, 120].into_iter().enumerate() {
         let cfg = format!("[runtime]\nmax_frames = {n}\n");
         let a0 = ALLOCS.load(Ordering::Relaxed);
         let b0 = BYTES.load(Ordering::Relaxed);
-        TRACING.store(i == 1, Ordering::Relaxed);
+        TRACING.store(true, Ordering::Relaxed);
         run(&dir.join("drive"), &dir.join(format!("r{i}")), &cfg);
         TRACING.store(false, Ordering::Relaxed);
+        // The sampled run's own backtraces are counted too: with sampling on, the headline
+        // figure is inflated; the per-site rates are what it is for.
+        let taken = SITES.lock().map(|mut s| std::mem::take(&mut *s));
+        runs_sites.push(taken.unwrap_or_default());
         counts.push((
             n,
             ALLOCS.load(Ordering::Relaxed) - a0,
@@ -116,15 +122,26 @@ fn allocations_per_frame_after_warm_up() {
         bytes_per_frame / 1024.0
     );
     if sample > 0 {
-        let sites = std::mem::take(&mut *SITES.lock().unwrap());
-        let mut by: HashMap<String, usize> = HashMap::new();
-        for bt in &sites {
-            *by.entry(site_key(bt)).or_default() += 1;
+        let mut by: HashMap<String, (i64, i64)> = HashMap::new();
+        for (r, sites) in runs_sites.iter().enumerate() {
+            for bt in sites {
+                let e = by.entry(site_key(bt)).or_default();
+                if r == 0 {
+                    e.0 += 1;
+                } else {
+                    e.1 += 1;
+                }
+            }
         }
         let mut by: Vec<_> = by.into_iter().collect();
-        by.sort_by_key(|e| std::cmp::Reverse(e.1));
-        for (k, c) in by.iter().take(40) {
-            println!("{:6.1}/frame  {k}", (*c as u64 * sample) as f64 / n1 as f64);
+        by.sort_by_key(|e| std::cmp::Reverse(e.1 .1 - e.1 .0));
+        println!("steady-state rate per site (allocs/frame; whole-run rate of the long run):");
+        for (k, (c0, c1)) in by.iter().take(40) {
+            println!(
+                "{:7.1}/frame ({:6.1})  {k}",
+                ((c1 - c0) * sample as i64) as f64 / (n1 - n0) as f64,
+                (*c1 as u64 * sample) as f64 / n1 as f64
+            );
         }
     }
     assert!(per_frame.is_finite() && per_frame >= 0.0);

@@ -148,6 +148,30 @@ pub struct Map {
     pub scale_applied: f64,
     next_kf: KfId,
     next_mp: MpId,
+    /// Buffers reused by [`Map::update_descriptor`] (no allocation per call after warm-up).
+    scratch: MapScratch,
+}
+
+/// Reused buffers of [`Map`]'s per-point updates. Working storage only: a clone starts empty
+/// (it holds nothing between calls) and `Debug` does not print it.
+#[derive(Default)]
+struct MapScratch {
+    /// Observed descriptors of one point.
+    descs: Vec<Descriptor>,
+    /// Hamming distances from one descriptor to the others.
+    row: Vec<u32>,
+}
+
+impl Clone for MapScratch {
+    fn clone(&self) -> Self {
+        MapScratch::default()
+    }
+}
+
+impl std::fmt::Debug for MapScratch {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("MapScratch")
+    }
 }
 
 impl Default for Map {
@@ -167,12 +191,15 @@ impl Map {
             scale_applied: 1.0,
             next_kf: 0,
             next_mp: 0,
+            scratch: MapScratch::default(),
         }
     }
 
     /// Removes everything and sets a new id.
     pub fn reset(&mut self, id: u32) {
+        let scratch = std::mem::take(&mut self.scratch);
         *self = Map::new(id);
+        self.scratch = scratch;
     }
 
     /// Adds a keyframe copied from `frame` (its associations included; observations are
@@ -481,21 +508,18 @@ impl Map {
         let Some(p) = self.points.get(&mp) else {
             return;
         };
-        let descs: Vec<Descriptor> = p
-            .obs
-            .iter()
-            .filter_map(|(kf, &i)| {
-                self.keyframes
-                    .get(kf)
-                    .and_then(|k| k.descriptors.get(i as usize))
-                    .copied()
-            })
-            .collect();
+        let MapScratch { descs, row } = &mut self.scratch;
+        descs.clear();
+        descs.extend(p.obs.iter().filter_map(|(kf, &i)| {
+            self.keyframes
+                .get(kf)
+                .and_then(|k| k.descriptors.get(i as usize))
+                .copied()
+        }));
         if descs.is_empty() {
             return;
         }
         let mut best = (u32::MAX, 0usize);
-        let mut row = Vec::with_capacity(descs.len());
         for (i, a) in descs.iter().enumerate() {
             row.clear();
             row.extend(descs.iter().map(|b| hamming(a, b)));
@@ -505,8 +529,9 @@ impl Map {
                 best = (med, i);
             }
         }
+        let chosen = descs[best.1];
         if let Some(p) = self.points.get_mut(&mp) {
-            p.descriptor = descs[best.1];
+            p.descriptor = chosen;
         }
     }
 

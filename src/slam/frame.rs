@@ -68,30 +68,60 @@ impl ScalePyramid {
     }
 }
 
-/// A uniform grid of keypoint indices over the image, for window searches.
+/// A uniform grid of keypoint indices over the image, for window searches. Stored flat
+/// (compressed rows: one index buffer, one start offset per cell), so that a rebuild and a
+/// copy into a keyframe allocate nothing per cell.
 #[derive(Clone, Debug, Default)]
 pub struct Grid {
     cell_w: f64,
     cell_h: f64,
-    cells: Vec<Vec<u32>>,
+    /// Start of each cell's indices in `idx`, row-major, plus the end (`GRID_COLS ×
+    /// GRID_ROWS + 1` entries once built; empty before).
+    start: Vec<u32>,
+    /// Keypoint indices cell by cell, ascending within a cell.
+    idx: Vec<u32>,
 }
 
 impl Grid {
-    /// Refills the grid with `kps` for an image of `width`×`height` (cells keep capacity).
+    /// The cell of a keypoint.
+    fn cell_of(&self, kp: &Keypoint) -> usize {
+        let cx =
+            ((kp.x as f64 / self.cell_w).floor() as i64).clamp(0, GRID_COLS as i64 - 1) as usize;
+        let cy =
+            ((kp.y as f64 / self.cell_h).floor() as i64).clamp(0, GRID_ROWS as i64 - 1) as usize;
+        cy * GRID_COLS + cx
+    }
+
+    /// Refills the grid with `kps` for an image of `width`×`height` (buffers keep capacity).
     pub fn build(&mut self, kps: &[Keypoint], width: u32, height: u32) {
         self.cell_w = (width.max(1) as f64) / GRID_COLS as f64;
         self.cell_h = (height.max(1) as f64) / GRID_ROWS as f64;
-        self.cells.resize_with(GRID_COLS * GRID_ROWS, Vec::new);
-        for c in &mut self.cells {
-            c.clear();
+        let n = GRID_COLS * GRID_ROWS;
+        let mut start = std::mem::take(&mut self.start);
+        start.clear();
+        start.resize(n + 1, 0);
+        // Counts, then exclusive prefix sums: start[c] = first slot of cell c.
+        for kp in kps {
+            start[self.cell_of(kp) + 1] += 1;
         }
+        for c in 0..n {
+            start[c + 1] += start[c];
+        }
+        // Counting sort in keypoint order (ascending within a cell). start[c] is used as
+        // cell c's write cursor, ending at the next cell's first slot; shifting by one
+        // restores the starts.
+        self.idx.clear();
+        self.idx.resize(kps.len(), 0);
         for (i, kp) in kps.iter().enumerate() {
-            let cx = ((kp.x as f64 / self.cell_w).floor() as i64).clamp(0, GRID_COLS as i64 - 1)
-                as usize;
-            let cy = ((kp.y as f64 / self.cell_h).floor() as i64).clamp(0, GRID_ROWS as i64 - 1)
-                as usize;
-            self.cells[cy * GRID_COLS + cx].push(i as u32);
+            let c = self.cell_of(kp);
+            self.idx[start[c] as usize] = i as u32;
+            start[c] += 1;
         }
+        for c in (1..=n).rev() {
+            start[c] = start[c - 1];
+        }
+        start[0] = 0;
+        self.start = start;
     }
 
     /// Indices of keypoints within `r` pixels (square window) of `(x, y)` whose octave lies in
@@ -110,7 +140,7 @@ impl Grid {
         out: &mut Vec<u32>,
     ) {
         out.clear();
-        if self.cells.is_empty() {
+        if self.start.is_empty() {
             return;
         }
         let c0 = (((x - r) / self.cell_w).floor() as i64).max(0);
@@ -122,7 +152,9 @@ impl Grid {
         }
         for row in r0..=r1 {
             for col in c0..=c1 {
-                for &i in &self.cells[row as usize * GRID_COLS + col as usize] {
+                let c = row as usize * GRID_COLS + col as usize;
+                let cell = &self.idx[self.start[c] as usize..self.start[c + 1] as usize];
+                for &i in cell {
                     let kp = &kps[i as usize];
                     if kp.octave < min_level || kp.octave > max_level {
                         continue;
@@ -290,6 +322,67 @@ mod tests {
         let mut out = Vec::new();
         g.in_area(&kps, 50.0, 50.0, 10.5, 0, 7, &mut out);
         assert_eq!(out.len(), 9);
+    }
+
+    #[test]
+    fn grid_returns_cells_row_major_then_index_order() {
+        // Scattered keypoints (several per cell, some outside the image): the window search
+        // returns the ones inside the window, cell by cell (row-major), ascending within a
+        // cell, as the former per-cell vectors did.
+        let (w, h) = (320u32, 240u32);
+        let mut state = 12345u64;
+        let mut next = || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 33) as f32 / (1u64 << 31) as f32
+        };
+        let kps: Vec<Keypoint> = (0..2000)
+            .map(|i| Keypoint {
+                x: next() * (w as f32 + 20.0) - 10.0,
+                y: next() * (h as f32 + 20.0) - 10.0,
+                octave: (i % 8) as u8,
+                ..Default::default()
+            })
+            .collect();
+        let mut g = Grid::default();
+        g.build(&kps[..500], w, h);
+        g.build(&kps, w, h);
+        let cell = |kp: &Keypoint| {
+            let cx = ((kp.x as f64 / (w as f64 / GRID_COLS as f64)).floor() as i64)
+                .clamp(0, GRID_COLS as i64 - 1);
+            let cy = ((kp.y as f64 / (h as f64 / GRID_ROWS as f64)).floor() as i64)
+                .clamp(0, GRID_ROWS as i64 - 1);
+            (cy, cx)
+        };
+        let mut out = Vec::new();
+        for &(x, y, r, lo, hi) in &[
+            (100.0, 80.0, 15.0, 0u8, 7u8),
+            (5.0, 5.0, 30.0, 1, 3),
+            (310.0, 230.0, 40.0, 0, 0),
+            (160.0, 120.0, 200.0, 2, 5),
+        ] {
+            g.in_area(&kps, x, y, r, lo, hi, &mut out);
+            let mut want: Vec<u32> = (0..kps.len() as u32)
+                .filter(|&i| {
+                    let kp = &kps[i as usize];
+                    let (cy, cx) = cell(kp);
+                    let c0 = ((x - r) / (w as f64 / GRID_COLS as f64)).floor() as i64;
+                    let c1 = ((x + r) / (w as f64 / GRID_COLS as f64)).floor() as i64;
+                    let r0 = ((y - r) / (h as f64 / GRID_ROWS as f64)).floor() as i64;
+                    let r1 = ((y + r) / (h as f64 / GRID_ROWS as f64)).floor() as i64;
+                    (c0..=c1).contains(&cx)
+                        && (r0..=r1).contains(&cy)
+                        && kp.octave >= lo
+                        && kp.octave <= hi
+                        && (kp.x as f64 - x).abs() <= r
+                        && (kp.y as f64 - y).abs() <= r
+                })
+                .collect();
+            want.sort_by_key(|&i| (cell(&kps[i as usize]), i));
+            assert!(!want.is_empty());
+            assert_eq!(out, want);
+        }
     }
 
     #[test]

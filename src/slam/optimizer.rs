@@ -256,12 +256,24 @@ pub fn bundle_adjust(
     let mut res: Vec<Vector2<f64>> = vec![Default::default(); order.len()];
     let mut wts: Vec<f64> = vec![0.0; order.len()];
     let mut cross: Vec<(usize, usize, Matrix6<f64>)> = Vec::with_capacity(prob.dist.len());
+    // Buffers of the iterations and of their damping attempts, allocated once per call and
+    // refilled (each is zeroed, copied over or fully written where it was created before).
+    let mut hcc = vec![Matrix6::<f64>::zeros(); nf];
+    let mut bc = DVector::<f64>::zeros(6 * nf);
+    let mut hll = vec![Matrix3::<f64>::zeros(); nl];
+    let mut bl = vec![Vector3::<f64>::zeros(); nl];
+    let mut s = DMatrix::<f64>::zeros(6 * nf, 6 * nf);
+    let mut rhs = DVector::<f64>::zeros(6 * nf);
+    let mut hll_inv = vec![Matrix3::<f64>::zeros(); nl];
+    let mut rhs_l = vec![Vector3::<f64>::zeros(); nl];
+    let mut old_poses = prob.poses.clone();
+    let mut old_points = prob.points.clone();
     for _ in 0..iterations {
         // Linearise.
-        let mut hcc = vec![Matrix6::<f64>::zeros(); nf];
-        let mut bc = DVector::<f64>::zeros(6 * nf);
-        let mut hll = vec![Matrix3::<f64>::zeros(); nl];
-        let mut bl = vec![Vector3::<f64>::zeros(); nl];
+        hcc.fill(Matrix6::zeros());
+        bc.fill(0.0);
+        hll.fill(Matrix3::zeros());
+        bl.fill(Vector3::zeros());
         for (k, &i) in order.iter().enumerate() {
             let o = &prob.obs[i];
             let tcw = &prob.poses[o.cam];
@@ -319,8 +331,13 @@ pub fn bundle_adjust(
         // Damped solve with the Schur complement; retry with more damping on failure.
         let mut accepted = false;
         for _attempt in 0..6 {
-            let mut s = DMatrix::<f64>::zeros(6 * nf, 6 * nf);
-            let mut rhs = bc.clone();
+            if s.nrows() != 6 * nf {
+                // The factorisation of a failed attempt consumed it.
+                s = DMatrix::zeros(6 * nf, 6 * nf);
+            } else {
+                s.fill(0.0);
+            }
+            rhs.copy_from(&bc);
             for (fi, h) in hcc.iter().enumerate() {
                 let mut hd = *h;
                 for r in 0..6 {
@@ -334,7 +351,6 @@ pub fn bundle_adjust(
                 let mut v = s.view_mut((6 * fb, 6 * fa), (6, 6));
                 v += blk.transpose();
             }
-            let mut hll_inv = vec![Matrix3::<f64>::zeros(); nl];
             for (j, h) in hll.iter().enumerate() {
                 let mut hd = *h;
                 for r in 0..3 {
@@ -375,19 +391,24 @@ pub fn bundle_adjust(
                 }
                 k0 = k1;
             }
-            let dc = if nf > 0 {
-                match s.cholesky() {
-                    Some(c) => c.solve(&rhs),
+            if nf > 0 {
+                // Factorised in place; the storage comes back for the next attempt (a
+                // failed factorisation drops it and the next attempt allocates anew).
+                match std::mem::replace(&mut s, DMatrix::zeros(0, 0)).cholesky() {
+                    Some(c) => {
+                        c.solve_mut(&mut rhs);
+                        s = c.unpack_dirty();
+                    }
                     None => {
                         lambda *= 10.0;
                         continue;
                     }
                 }
-            } else {
-                DVector::zeros(0)
-            };
+            }
+            // `rhs` now holds the camera update (empty without free cameras).
+            let dc = &rhs;
             // Back-substitute the points.
-            let mut rhs_l = bl.clone();
+            rhs_l.copy_from_slice(&bl);
             for (k, &i) in order.iter().enumerate() {
                 let o = &prob.obs[i];
                 let fi = free_idx[o.cam];
@@ -398,8 +419,8 @@ pub fn bundle_adjust(
                 let d = dc.fixed_rows::<6>(6 * fi);
                 rhs_l[o.point] -= hcj.transpose() * d;
             }
-            let old_poses = prob.poses.clone();
-            let old_points = prob.points.clone();
+            old_poses.copy_from_slice(&prob.poses);
+            old_points.copy_from_slice(&prob.points);
             for (i, p) in prob.poses.iter_mut().enumerate() {
                 let fi = free_idx[i];
                 if fi != usize::MAX {
@@ -417,8 +438,8 @@ pub fn bundle_adjust(
                 accepted = true;
                 break;
             }
-            prob.poses = old_poses;
-            prob.points = old_points;
+            prob.poses.copy_from_slice(&old_poses);
+            prob.points.copy_from_slice(&old_points);
             lambda *= 10.0;
         }
         if !accepted {

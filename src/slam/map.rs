@@ -50,9 +50,21 @@ impl KeyFrame {
 
     /// The `n` keyframes sharing most points with this one, best first.
     pub fn best_covisible(&self, n: usize) -> Vec<KfId> {
-        let mut v: Vec<(u32, KfId)> = self.covis.iter().map(|(&k, &w)| (w, k)).collect();
-        v.sort_by(|a, b| b.0.cmp(&a.0).then(a.1.cmp(&b.1)));
-        v.into_iter().take(n).map(|(_, k)| k).collect()
+        let mut out = Vec::new();
+        self.best_covisible_into(n, &mut Vec::new(), &mut out);
+        out
+    }
+
+    /// [`KeyFrame::best_covisible`] into `out` (cleared first), with `pairs` as the sort
+    /// buffer: no allocation once both have grown (for per-frame callers).
+    pub fn best_covisible_into(&self, n: usize, pairs: &mut Vec<(u32, KfId)>, out: &mut Vec<KfId>) {
+        pairs.clear();
+        pairs.extend(self.covis.iter().map(|(&k, &w)| (w, k)));
+        // The ids are distinct, so the order is total and an unstable sort gives the order a
+        // stable one would (without the stable sort's scratch allocation).
+        pairs.sort_unstable_by(|a, b| b.0.cmp(&a.0).then(a.1.cmp(&b.1)));
+        out.clear();
+        out.extend(pairs.iter().take(n).map(|&(_, k)| k));
     }
 
     /// Number of map points observed by at least `min_obs` keyframes.
@@ -66,18 +78,28 @@ impl KeyFrame {
 
     /// Median depth of its map points in its camera (`None` without points).
     pub fn median_depth(&self, map: &Map) -> Option<f64> {
-        let mut d: Vec<f64> = self
-            .points
-            .iter()
-            .flatten()
-            .filter_map(|id| map.points.get(id))
-            .map(|p| (self.tcw * nalgebra::Point3::from(p.pos)).z)
-            .collect();
-        if d.is_empty() {
+        self.median_depth_with(map, &mut Vec::new())
+    }
+
+    /// [`KeyFrame::median_depth`] with `depths` as the work buffer (reused by callers that
+    /// run it per keyframe insertion).
+    pub fn median_depth_with(&self, map: &Map, depths: &mut Vec<f64>) -> Option<f64> {
+        depths.clear();
+        depths.extend(
+            self.points
+                .iter()
+                .flatten()
+                .filter_map(|id| map.points.get(id))
+                .map(|p| (self.tcw * nalgebra::Point3::from(p.pos)).z),
+        );
+        if depths.is_empty() {
             return None;
         }
-        d.sort_by(f64::total_cmp);
-        Some(d[d.len() / 2])
+        // The element a full sort would put in the middle (equal under `total_cmp` means
+        // the same bits, so the value is the same), without the sort's scratch allocation.
+        let mid = depths.len() / 2;
+        let (_, m, _) = depths.select_nth_unstable_by(mid, f64::total_cmp);
+        Some(*m)
     }
 }
 

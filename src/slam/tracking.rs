@@ -66,6 +66,10 @@ pub struct Scratch {
     pub kf_times: Vec<(i64, KfId)>,
     /// Points a finished mapping job created for its keyframe: (keypoint, point).
     pub new_kf_points: Vec<(u32, MpId)>,
+    /// Best covisible keyframes of one local keyframe.
+    pub covis: Vec<KfId>,
+    /// Sort buffer of the covisibility query.
+    pub covis_pairs: Vec<(u32, KfId)>,
 }
 
 impl SlamBranch {
@@ -298,7 +302,8 @@ impl SlamBranch {
                 break;
             }
             if let Some(k) = self.map.keyframes.get(&s.local_kfs[f]) {
-                for n in k.best_covisible(LOCAL_NEIGHBOURS) {
+                k.best_covisible_into(LOCAL_NEIGHBOURS, &mut s.covis_pairs, &mut s.covis);
+                for &n in &s.covis {
                     if s.kf_taken.insert(n) {
                         s.local_kfs.push(n);
                     }

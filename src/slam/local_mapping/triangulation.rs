@@ -100,6 +100,12 @@ pub struct Triangulation {
     pub new_points: Vec<NewPoint>,
     /// Whether [`Triangulation::run`] has run since the last fill.
     pub done: bool,
+    /// Best covisible neighbours of the new keyframe (reused by [`Triangulation::fill`]).
+    covis: Vec<KfId>,
+    /// Sort buffer of the covisibility query.
+    covis_pairs: Vec<(u32, KfId)>,
+    /// Depth buffer of the neighbours' median depths.
+    depths: Vec<f64>,
 }
 
 impl Triangulation {
@@ -111,14 +117,16 @@ impl Triangulation {
         };
         self.k1.fill(k1, None);
         self.n_used = 0;
-        for n in k1.best_covisible(neighbours) {
+        k1.best_covisible_into(neighbours, &mut self.covis_pairs, &mut self.covis);
+        for &n in &self.covis {
             let Some(k2) = map.keyframes.get(&n) else {
                 continue;
             };
             if self.neighbours.len() == self.n_used {
                 self.neighbours.push(KfCopy::default());
             }
-            self.neighbours[self.n_used].fill(k2, k2.median_depth(map));
+            let md = k2.median_depth_with(map, &mut self.depths);
+            self.neighbours[self.n_used].fill(k2, md);
             self.n_used += 1;
         }
         self.new_points.clear();

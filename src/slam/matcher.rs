@@ -18,35 +18,67 @@ pub const TH_HIGH: u32 = 100;
 /// Orientation histogram bins (ORB-SLAM: 30).
 const HISTO_BINS: usize = 30;
 
-/// Keeps only the matches whose keypoint rotation falls in the three most populated
-/// orientation bins (ORB-SLAM's rotation consistency check). `pairs` are (a, b) keypoint
-/// indices; returns the filtered count.
-pub fn orientation_filter(pairs: &mut Vec<(u32, u32)>, a: &[Keypoint], b: &[Keypoint]) {
-    if pairs.len() < 8 {
-        return;
-    }
-    let mut hist = [0usize; HISTO_BINS];
-    let bin = |p: &(u32, u32)| -> usize {
+/// The orientation bins a set of matches keeps (ORB-SLAM's rotation consistency check): the
+/// three most populated, the second and third only with ≥ 10 % of the first. Fixed-size, so
+/// the check allocates nothing.
+#[derive(Clone, Copy, Debug)]
+pub struct OrientationBins {
+    keep: [usize; 3],
+    n: usize,
+}
+
+impl OrientationBins {
+    /// The orientation bin of a match `(a, b)` (rotation `a − b`).
+    fn bin(p: &(u32, u32), a: &[Keypoint], b: &[Keypoint]) -> usize {
         let mut rot = a[p.0 as usize].angle as f64 - b[p.1 as usize].angle as f64;
         if rot < 0.0 {
             rot += 360.0;
         }
         ((rot / 360.0 * HISTO_BINS as f64).round() as usize) % HISTO_BINS
-    };
-    for p in pairs.iter() {
-        hist[bin(p)] += 1;
     }
-    let mut idx: Vec<usize> = (0..HISTO_BINS).collect();
-    idx.sort_by(|x, y| hist[*y].cmp(&hist[*x]).then(x.cmp(y)));
-    let top = hist[idx[0]];
-    // ORB-SLAM keeps the second and third bins only when they hold ≥ 10 % of the first.
-    let keep: Vec<usize> = idx
-        .iter()
-        .take(3)
-        .copied()
-        .filter(|&i| hist[i] * 10 >= top && hist[i] > 0)
-        .collect();
-    pairs.retain(|p| keep.contains(&bin(p)));
+
+    /// The bins kept for `pairs` ((a, b) keypoint indices); `None` when there are too few
+    /// pairs for the check (all are kept).
+    pub fn of(pairs: &[(u32, u32)], a: &[Keypoint], b: &[Keypoint]) -> Option<Self> {
+        if pairs.len() < 8 {
+            return None;
+        }
+        let mut hist = [0usize; HISTO_BINS];
+        for p in pairs {
+            hist[Self::bin(p, a, b)] += 1;
+        }
+        let mut idx = [0usize; HISTO_BINS];
+        for (i, v) in idx.iter_mut().enumerate() {
+            *v = i;
+        }
+        // Ties are broken by the bin, so the order is total and an unstable sort gives the
+        // order a stable one would.
+        idx.sort_unstable_by(|x, y| hist[*y].cmp(&hist[*x]).then(x.cmp(y)));
+        let top = hist[idx[0]];
+        // ORB-SLAM keeps the second and third bins only when they hold ≥ 10 % of the first.
+        let mut bins = OrientationBins { keep: [0; 3], n: 0 };
+        for &i in idx.iter().take(3) {
+            if hist[i] * 10 >= top && hist[i] > 0 {
+                bins.keep[bins.n] = i;
+                bins.n += 1;
+            }
+        }
+        Some(bins)
+    }
+
+    /// Whether the match `p` falls in a kept bin.
+    pub fn keeps(&self, p: &(u32, u32), a: &[Keypoint], b: &[Keypoint]) -> bool {
+        self.keep[..self.n].contains(&Self::bin(p, a, b))
+    }
+}
+
+/// Keeps only the matches whose keypoint rotation falls in the three most populated
+/// orientation bins (ORB-SLAM's rotation consistency check, [`OrientationBins`]). `pairs`
+/// are (a, b) keypoint indices.
+pub fn orientation_filter(pairs: &mut Vec<(u32, u32)>, a: &[Keypoint], b: &[Keypoint]) {
+    if let Some(bins) = OrientationBins::of(pairs, a, b) {
+        pairs.retain(|p| bins.keeps(p, a, b));
+    }
 }
 
 /// Windowed matching for initialisation: each reference keypoint is searched within
@@ -115,7 +147,12 @@ pub fn search_for_init(
 }
 
 /// Projects the map points matched in `last` into `cur` (pose `cur.tcw` predicted) and
-/// matches them within `radius`·scale px. Returns the number of new matches.
+/// matches them within `radius`·scale px. Returns the number of new matches. `scratch` and
+/// `pairs` are reused buffers (the pairs found, as (last, cur) keypoint indices, are left in
+/// `pairs`).
+// Eight plain arguments on the per-frame tracking path; the two buffers are the caller's
+// scratch, so that nothing is allocated per frame.
+#[allow(clippy::too_many_arguments)]
 pub fn search_from_last(
     cur: &mut Frame,
     last: &Frame,
@@ -124,10 +161,11 @@ pub fn search_from_last(
     pyramid: &ScalePyramid,
     radius: f64,
     scratch: &mut Vec<u32>,
+    pairs: &mut Vec<(u32, u32)>,
 ) -> usize {
     /// Ratio test for projection searches.
     const RATIO: f64 = 0.9;
-    let mut pairs: Vec<(u32, u32)> = Vec::with_capacity(last.len());
+    pairs.clear();
     for (i, mp) in last.points.iter().enumerate() {
         let Some(mp) = mp else { continue };
         if last.outlier[i] {
@@ -174,14 +212,15 @@ pub fn search_from_last(
             pairs.push((i as u32, bi));
         }
     }
-    let all = pairs.clone();
-    orientation_filter(&mut pairs, &last.keypoints, &cur.keypoints);
-    if pairs.len() < all.len() {
-        for p in &all {
-            if !pairs.contains(p) {
+    // The rotation check; the matches it rejects are undone (each cur keypoint appears in
+    // at most one pair, so the order of undoing does not matter).
+    if let Some(bins) = OrientationBins::of(pairs, &last.keypoints, &cur.keypoints) {
+        for p in pairs.iter() {
+            if !bins.keeps(p, &last.keypoints, &cur.keypoints) {
                 cur.points[p.1 as usize] = None;
             }
         }
+        pairs.retain(|p| bins.keeps(p, &last.keypoints, &cur.keypoints));
     }
     pairs.len()
 }

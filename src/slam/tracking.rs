@@ -70,6 +70,8 @@ pub struct Scratch {
     pub covis: Vec<KfId>,
     /// Sort buffer of the covisibility query.
     pub covis_pairs: Vec<(u32, KfId)>,
+    /// Matches of the search from the last frame.
+    pub last_pairs: Vec<(u32, u32)>,
 }
 
 impl SlamBranch {
@@ -110,6 +112,7 @@ impl SlamBranch {
             &self.pyramid,
             LAST_FRAME_RADIUS,
             &mut self.scratch.idx,
+            &mut self.scratch.last_pairs,
         );
         if n < LAST_FRAME_MIN_MATCHES {
             self.cur.points.iter_mut().for_each(|p| *p = None);
@@ -121,6 +124,7 @@ impl SlamBranch {
                 &self.pyramid,
                 2.0 * LAST_FRAME_RADIUS,
                 &mut self.scratch.idx,
+                &mut self.scratch.last_pairs,
             );
         }
         if n < LAST_FRAME_MIN_MATCHES {

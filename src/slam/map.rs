@@ -55,6 +55,19 @@ impl KeyFrame {
         out
     }
 
+    /// The keyframe sharing most points with this one (the lowest id among equals): the
+    /// first of [`KeyFrame::best_covisible`], without allocating.
+    pub fn best_covisible_one(&self) -> Option<KfId> {
+        let mut best: Option<(u32, KfId)> = None;
+        for (&k, &w) in &self.covis {
+            // Ascending ids: a later keyframe replaces only with strictly more points.
+            if best.is_none_or(|(bw, _)| w > bw) {
+                best = Some((w, k));
+            }
+        }
+        best.map(|(_, k)| k)
+    }
+
     /// [`KeyFrame::best_covisible`] into `out` (cleared first), with `pairs` as the sort
     /// buffer: no allocation once both have grown (for per-frame callers).
     pub fn best_covisible_into(&self, n: usize, pairs: &mut Vec<(u32, KfId)>, out: &mut Vec<KfId>) {
@@ -170,7 +183,8 @@ pub struct Map {
     pub scale_applied: f64,
     next_kf: KfId,
     next_mp: MpId,
-    /// Buffers reused by [`Map::update_descriptor`] (no allocation per call after warm-up).
+    /// Buffers reused by [`Map::update_descriptor`], [`Map::update_connections`] and
+    /// [`Map::erase_keyframe`] (no allocation per call after warm-up).
     scratch: MapScratch,
 }
 
@@ -182,6 +196,14 @@ struct MapScratch {
     descs: Vec<Descriptor>,
     /// Hamming distances from one descriptor to the others.
     row: Vec<u32>,
+    /// Observing keyframes of one keyframe's points (with repeats), sorted to count them.
+    votes: Vec<KfId>,
+    /// New covisibility edges of one keyframe, by id.
+    edges: Vec<(KfId, u32)>,
+    /// Keyframe ids to visit after a scan (dropped edges, children, neighbours).
+    kfs: Vec<KfId>,
+    /// Map points of a keyframe being erased.
+    mps: Vec<MpId>,
 }
 
 impl Clone for MapScratch {
@@ -229,12 +251,6 @@ impl Map {
     pub fn add_keyframe(&mut self, frame: &Frame) -> KfId {
         let id = self.next_kf;
         self.next_kf += 1;
-        let mut points = frame.points.clone();
-        for (p, o) in points.iter_mut().zip(&frame.outlier) {
-            if *o {
-                *p = None;
-            }
-        }
         let kf = KeyFrame {
             id,
             t_ns: frame.t_ns,
@@ -248,7 +264,12 @@ impl Map {
             parent: None,
         };
         self.keyframes.insert(id, kf);
-        for (i, p) in points.iter().enumerate() {
+        // The frame's associations, outliers left out (`outlier` may be shorter: the rest
+        // count as inliers).
+        for (i, p) in frame.points.iter().enumerate() {
+            if frame.outlier.get(i).copied().unwrap_or(false) {
+                continue;
+            }
             if let Some(mp) = p {
                 if self.points.contains_key(mp) {
                     self.add_observation(*mp, id, i as u32);
@@ -385,7 +406,10 @@ impl Map {
         let Some(k) = self.keyframes.get(&kf) else {
             return;
         };
-        let obs: Vec<MpId> = k.points.iter().flatten().copied().collect();
+        let mut obs = std::mem::take(&mut self.scratch.mps);
+        let mut kfs = std::mem::take(&mut self.scratch.kfs);
+        obs.clear();
+        obs.extend(k.points.iter().flatten().copied());
         let parent = k.parent;
         if let Some(pk) = parent.and_then(|p| self.keyframes.get(&p)) {
             self.erased.insert(
@@ -397,34 +421,41 @@ impl Map {
                 },
             );
         }
-        let neighbours: Vec<KfId> = k.covis.keys().copied().collect();
-        for mp in obs {
+        // Neighbours first, then (below) the children, in the same buffer.
+        kfs.clear();
+        kfs.extend(k.covis.keys().copied());
+        for &mp in &obs {
             self.erase_observation(mp, kf);
         }
         self.keyframes.remove(&kf);
-        for n in neighbours {
-            if let Some(nk) = self.keyframes.get_mut(&n) {
+        for n in &kfs {
+            if let Some(nk) = self.keyframes.get_mut(n) {
                 nk.covis.remove(&kf);
             }
         }
-        let children: Vec<KfId> = self
-            .keyframes
-            .values()
-            .filter(|c| c.parent == Some(kf))
-            .map(|c| c.id)
-            .collect();
-        for c in children {
+        kfs.clear();
+        kfs.extend(
+            self.keyframes
+                .values()
+                .filter(|c| c.parent == Some(kf))
+                .map(|c| c.id),
+        );
+        for &c in &kfs {
             let new_parent = parent
                 .filter(|p| self.keyframes.contains_key(p))
                 .or_else(|| {
                     self.keyframes
                         .get(&c)
-                        .and_then(|ck| ck.best_covisible(1).first().copied())
+                        .and_then(|ck| ck.best_covisible_one())
                 });
             if let Some(ck) = self.keyframes.get_mut(&c) {
                 ck.parent = new_parent.filter(|&p| p != c);
             }
         }
+        obs.clear();
+        kfs.clear();
+        self.scratch.mps = obs;
+        self.scratch.kfs = kfs;
     }
 
     /// Recomputes the covisibility edges of `kf` (both directions) and, the first time, its
@@ -433,45 +464,62 @@ impl Map {
         let Some(k) = self.keyframes.get(&kf) else {
             return;
         };
-        let mut counts: BTreeMap<KfId, u32> = BTreeMap::new();
+        let MapScratch {
+            votes, edges, kfs, ..
+        } = &mut self.scratch;
+        // Shared points per other keyframe: the observers of its points, sorted and counted
+        // run by run (ascending ids, the order of the ordered map this replaces).
+        votes.clear();
         for mp in k.points.iter().flatten() {
             if let Some(p) = self.points.get(mp) {
-                for &o in p.obs.keys() {
-                    if o != kf {
-                        *counts.entry(o).or_insert(0) += 1;
-                    }
-                }
+                votes.extend(p.obs.keys().copied().filter(|&o| o != kf));
             }
         }
-        let best = counts
-            .iter()
-            .max_by(|a, b| a.1.cmp(b.1).then(b.0.cmp(a.0)))
-            .map(|(&k, &w)| (k, w));
-        let mut edges: BTreeMap<KfId, u32> = counts
-            .iter()
-            .filter(|(_, &w)| w >= COVIS_MIN_SHARED)
-            .map(|(&k, &w)| (k, w))
-            .collect();
+        votes.sort_unstable();
+        // The best: most shared points, the lowest id among equals.
+        let mut best: Option<(KfId, u32)> = None;
+        edges.clear();
+        let mut i = 0;
+        while i < votes.len() {
+            let o = votes[i];
+            let mut j = i;
+            while j < votes.len() && votes[j] == o {
+                j += 1;
+            }
+            let w = (j - i) as u32;
+            if best.is_none_or(|(_, bw)| w > bw) {
+                best = Some((o, w));
+            }
+            if w >= COVIS_MIN_SHARED {
+                edges.push((o, w));
+            }
+            i = j;
+        }
         if edges.is_empty() {
-            if let Some((b, w)) = best {
-                edges.insert(b, w);
+            if let Some(b) = best {
+                edges.push(b);
             }
         }
-        let old: Vec<KfId> = k.covis.keys().copied().collect();
-        for o in old {
-            if !edges.contains_key(&o) {
-                if let Some(ok) = self.keyframes.get_mut(&o) {
-                    ok.covis.remove(&kf);
-                }
+        let is_edge = |o: &KfId| edges.binary_search_by_key(o, |e| e.0).is_ok();
+        kfs.clear();
+        kfs.extend(k.covis.keys().copied().filter(|o| !is_edge(o)));
+        for o in kfs.iter() {
+            if let Some(ok) = self.keyframes.get_mut(o) {
+                ok.covis.remove(&kf);
             }
         }
-        for (&o, &w) in &edges {
+        for &(o, w) in edges.iter() {
             if let Some(ok) = self.keyframes.get_mut(&o) {
                 ok.covis.insert(kf, w);
             }
         }
         if let Some(k) = self.keyframes.get_mut(&kf) {
-            k.covis = edges;
+            // The edges replace the old ones in place (same content as a new map).
+            k.covis
+                .retain(|o, _| edges.binary_search_by_key(o, |e| e.0).is_ok());
+            for &(o, w) in edges.iter() {
+                k.covis.insert(o, w);
+            }
             if k.parent.is_none() {
                 if let Some((b, _)) = best {
                     if b < kf {
@@ -530,7 +578,7 @@ impl Map {
         let Some(p) = self.points.get(&mp) else {
             return;
         };
-        let MapScratch { descs, row } = &mut self.scratch;
+        let MapScratch { descs, row, .. } = &mut self.scratch;
         descs.clear();
         descs.extend(p.obs.iter().filter_map(|(kf, &i)| {
             self.keyframes

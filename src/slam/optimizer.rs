@@ -245,10 +245,11 @@ pub fn bundle_adjust(
     }
     let nl = prob.points.len();
     // Observations grouped by point.
-    let mut order: Vec<usize> = (0..prob.obs.len())
-        .filter(|&i| !skip.get(i).copied().unwrap_or(false))
-        .collect();
-    order.sort_by_key(|&i| (prob.obs[i].point, prob.obs[i].cam));
+    // Sized once (a filtered `collect` grows by doubling), and sorted unstably on a key made
+    // unique by the index: the order of a stable sort by (point, camera), without its scratch.
+    let mut order: Vec<usize> = Vec::with_capacity(prob.obs.len());
+    order.extend((0..prob.obs.len()).filter(|&i| !skip.get(i).copied().unwrap_or(false)));
+    order.sort_unstable_by_key(|&i| (prob.obs[i].point, prob.obs[i].cam, i));
     let mut lambda = LAMBDA0;
     let mut cost = cost_skip(camera, prob, &order);
     let mut jc: Vec<nalgebra::Matrix2x6<f64>> = vec![Default::default(); order.len()];

@@ -222,20 +222,112 @@ impl BaProblem {
     }
 }
 
+/// Reused buffers of [`bundle_adjust_with`]: a caller that keeps one between calls (the
+/// local mapper, a mapping worker) makes the bundle adjustment allocate nothing once they
+/// have grown to its problems' size. Working storage only: it carries nothing from one call
+/// to the next, and a clone starts empty.
+#[derive(Debug)]
+pub struct BaScratch {
+    free_idx: Vec<usize>,
+    order: Vec<usize>,
+    jc: Vec<nalgebra::Matrix2x6<f64>>,
+    jl: Vec<Matrix2x3<f64>>,
+    res: Vec<Vector2<f64>>,
+    wts: Vec<f64>,
+    cross: Vec<(usize, usize, Matrix6<f64>)>,
+    hcc: Vec<Matrix6<f64>>,
+    bc: DVector<f64>,
+    hll: Vec<Matrix3<f64>>,
+    bl: Vec<Vector3<f64>>,
+    s: DMatrix<f64>,
+    rhs: DVector<f64>,
+    hll_inv: Vec<Matrix3<f64>>,
+    rhs_l: Vec<Vector3<f64>>,
+    old_poses: Vec<Isometry3<f64>>,
+    old_points: Vec<Vector3<f64>>,
+}
+
+impl Default for BaScratch {
+    fn default() -> Self {
+        BaScratch {
+            free_idx: Vec::new(),
+            order: Vec::new(),
+            jc: Vec::new(),
+            jl: Vec::new(),
+            res: Vec::new(),
+            wts: Vec::new(),
+            cross: Vec::new(),
+            hcc: Vec::new(),
+            bc: DVector::zeros(0),
+            hll: Vec::new(),
+            bl: Vec::new(),
+            s: DMatrix::zeros(0, 0),
+            rhs: DVector::zeros(0),
+            hll_inv: Vec::new(),
+            rhs_l: Vec::new(),
+            old_poses: Vec::new(),
+            old_points: Vec::new(),
+        }
+    }
+}
+
+impl Clone for BaScratch {
+    fn clone(&self) -> Self {
+        BaScratch::default()
+    }
+}
+
+/// `v` cleared and filled with `n` copies of `x` (capacity kept).
+fn refill<T: Clone>(v: &mut Vec<T>, n: usize, x: T) {
+    v.clear();
+    v.resize(n, x);
+}
+
 /// Levenberg–Marquardt bundle adjustment with the Schur complement on the points.
-/// `skip[i]` excludes observation `i` (outliers). Returns the final cost.
+/// `skip[i]` excludes observation `i` (outliers). Returns the final cost. Allocates its
+/// buffers; [`bundle_adjust_with`] reuses the caller's.
 pub fn bundle_adjust(
     camera: &Camera,
     prob: &mut BaProblem,
     iterations: usize,
     skip: &[bool],
 ) -> f64 {
+    bundle_adjust_with(camera, prob, iterations, skip, &mut BaScratch::default())
+}
+
+/// [`bundle_adjust`] with reused buffers (same arithmetic, same result).
+pub fn bundle_adjust_with(
+    camera: &Camera,
+    prob: &mut BaProblem,
+    iterations: usize,
+    skip: &[bool],
+    scratch: &mut BaScratch,
+) -> f64 {
     /// Initial LM damping, relative to the diagonal.
     const LAMBDA0: f64 = 1e-4;
     /// Damping floor added to every diagonal entry (keeps 3×3 blocks invertible).
     const DIAG_FLOOR: f64 = 1e-9;
+    let BaScratch {
+        free_idx,
+        order,
+        jc,
+        jl,
+        res,
+        wts,
+        cross,
+        hcc,
+        bc,
+        hll,
+        bl,
+        s,
+        rhs,
+        hll_inv,
+        rhs_l,
+        old_poses,
+        old_points,
+    } = scratch;
     let np = prob.poses.len();
-    let mut free_idx = vec![usize::MAX; np];
+    refill(free_idx, np, usize::MAX);
     let mut nf = 0;
     for (i, f) in prob.fixed.iter().enumerate() {
         if !*f {
@@ -244,31 +336,39 @@ pub fn bundle_adjust(
         }
     }
     let nl = prob.points.len();
-    // Observations grouped by point.
-    // Sized once (a filtered `collect` grows by doubling), and sorted unstably on a key made
-    // unique by the index: the order of a stable sort by (point, camera), without its scratch.
-    let mut order: Vec<usize> = Vec::with_capacity(prob.obs.len());
+    // Observations grouped by point, sorted unstably on a key made unique by the index: the
+    // order of a stable sort by (point, camera), without its scratch.
+    // Sized once: a filtered `extend` would grow it by doubling.
+    order.clear();
+    order.reserve(prob.obs.len());
     order.extend((0..prob.obs.len()).filter(|&i| !skip.get(i).copied().unwrap_or(false)));
     order.sort_unstable_by_key(|&i| (prob.obs[i].point, prob.obs[i].cam, i));
+    let order = &order[..];
     let mut lambda = LAMBDA0;
-    let mut cost = cost_skip(camera, prob, &order);
-    let mut jc: Vec<nalgebra::Matrix2x6<f64>> = vec![Default::default(); order.len()];
-    let mut jl: Vec<Matrix2x3<f64>> = vec![Default::default(); order.len()];
-    let mut res: Vec<Vector2<f64>> = vec![Default::default(); order.len()];
-    let mut wts: Vec<f64> = vec![0.0; order.len()];
-    let mut cross: Vec<(usize, usize, Matrix6<f64>)> = Vec::with_capacity(prob.dist.len());
-    // Buffers of the iterations and of their damping attempts, allocated once per call and
-    // refilled (each is zeroed, copied over or fully written where it was created before).
-    let mut hcc = vec![Matrix6::<f64>::zeros(); nf];
-    let mut bc = DVector::<f64>::zeros(6 * nf);
-    let mut hll = vec![Matrix3::<f64>::zeros(); nl];
-    let mut bl = vec![Vector3::<f64>::zeros(); nl];
-    let mut s = DMatrix::<f64>::zeros(6 * nf, 6 * nf);
-    let mut rhs = DVector::<f64>::zeros(6 * nf);
-    let mut hll_inv = vec![Matrix3::<f64>::zeros(); nl];
-    let mut rhs_l = vec![Vector3::<f64>::zeros(); nl];
-    let mut old_poses = prob.poses.clone();
-    let mut old_points = prob.points.clone();
+    let mut cost = cost_skip(camera, prob, order);
+    refill(jc, order.len(), Default::default());
+    refill(jl, order.len(), Default::default());
+    refill(res, order.len(), Default::default());
+    refill(wts, order.len(), 0.0);
+    cross.clear();
+    // The iterations' and damping attempts' buffers: each is zeroed, copied over or fully
+    // written where a fresh one was created before; the dense ones are reallocated only
+    // when the number of free cameras changes.
+    refill(hcc, nf, Matrix6::zeros());
+    if bc.nrows() != 6 * nf {
+        *bc = DVector::zeros(6 * nf);
+    }
+    refill(hll, nl, Matrix3::zeros());
+    refill(bl, nl, Vector3::zeros());
+    if rhs.nrows() != 6 * nf {
+        *rhs = DVector::zeros(6 * nf);
+    }
+    refill(hll_inv, nl, Matrix3::zeros());
+    refill(rhs_l, nl, Vector3::zeros());
+    old_poses.clear();
+    old_poses.extend_from_slice(&prob.poses);
+    old_points.clear();
+    old_points.extend_from_slice(&prob.points);
     for _ in 0..iterations {
         // Linearise.
         hcc.fill(Matrix6::zeros());
@@ -332,13 +432,13 @@ pub fn bundle_adjust(
         // Damped solve with the Schur complement; retry with more damping on failure.
         let mut accepted = false;
         for _attempt in 0..6 {
-            if s.nrows() != 6 * nf {
-                // The factorisation of a failed attempt consumed it.
-                s = DMatrix::zeros(6 * nf, 6 * nf);
+            if s.nrows() != 6 * nf || s.ncols() != 6 * nf {
+                // Another size, or a failed factorisation consumed it.
+                *s = DMatrix::zeros(6 * nf, 6 * nf);
             } else {
                 s.fill(0.0);
             }
-            rhs.copy_from(&bc);
+            rhs.copy_from(bc);
             for (fi, h) in hcc.iter().enumerate() {
                 let mut hd = *h;
                 for r in 0..6 {
@@ -346,7 +446,7 @@ pub fn bundle_adjust(
                 }
                 s.view_mut((6 * fi, 6 * fi), (6, 6)).copy_from(&hd);
             }
-            for (fa, fb, blk) in &cross {
+            for (fa, fb, blk) in cross.iter() {
                 let mut v = s.view_mut((6 * fa, 6 * fb), (6, 6));
                 v += blk;
                 let mut v = s.view_mut((6 * fb, 6 * fa), (6, 6));
@@ -395,10 +495,10 @@ pub fn bundle_adjust(
             if nf > 0 {
                 // Factorised in place; the storage comes back for the next attempt (a
                 // failed factorisation drops it and the next attempt allocates anew).
-                match std::mem::replace(&mut s, DMatrix::zeros(0, 0)).cholesky() {
+                match std::mem::replace(s, DMatrix::zeros(0, 0)).cholesky() {
                     Some(c) => {
-                        c.solve_mut(&mut rhs);
-                        s = c.unpack_dirty();
+                        c.solve_mut(rhs);
+                        *s = c.unpack_dirty();
                     }
                     None => {
                         lambda *= 10.0;
@@ -407,9 +507,9 @@ pub fn bundle_adjust(
                 }
             }
             // `rhs` now holds the camera update (empty without free cameras).
-            let dc = &rhs;
+            let dc = &*rhs;
             // Back-substitute the points.
-            rhs_l.copy_from_slice(&bl);
+            rhs_l.copy_from_slice(bl);
             for (k, &i) in order.iter().enumerate() {
                 let o = &prob.obs[i];
                 let fi = free_idx[o.cam];
@@ -432,15 +532,15 @@ pub fn bundle_adjust(
             for (j, p) in prob.points.iter_mut().enumerate() {
                 *p += hll_inv[j] * rhs_l[j];
             }
-            let new_cost = cost_skip(camera, prob, &order);
+            let new_cost = cost_skip(camera, prob, order);
             if new_cost.is_finite() && new_cost < cost {
                 cost = new_cost;
                 lambda = (lambda / 3.0).max(1e-9);
                 accepted = true;
                 break;
             }
-            prob.poses.copy_from_slice(&old_poses);
-            prob.points.copy_from_slice(&old_points);
+            prob.poses.copy_from_slice(old_poses);
+            prob.points.copy_from_slice(old_points);
             lambda *= 10.0;
         }
         if !accepted {

@@ -126,7 +126,7 @@ pub struct MapPoint {
     /// Representative descriptor (the one with least median distance to the others).
     pub descriptor: Descriptor,
     /// Observations: keyframe → keypoint index.
-    pub obs: BTreeMap<KfId, u32>,
+    pub obs: ObsMap,
     /// Mean viewing direction (unit, world).
     pub normal: Vector3<f64>,
     /// Smallest distance at which it can be matched (scale invariance range).
@@ -141,6 +141,174 @@ pub struct MapPoint {
     pub visible: u32,
     /// Frames in which it was actually matched.
     pub found: u32,
+}
+
+/// Observations held inline before a map point's observations move to the heap.
+const OBS_INLINE: usize = 6;
+
+/// A map point's observations, keyframe → keypoint index, ordered by keyframe id (the
+/// interface and iteration order of the `BTreeMap` it replaces). The first [`OBS_INLINE`]
+/// are held inline, so that a new point (two observations) allocates nothing; past that
+/// they move to one sorted `Vec`.
+#[derive(Clone, Default)]
+pub struct ObsMap {
+    /// Number of inline entries (0 once spilled).
+    n: u8,
+    /// Inline entries `inline[..n]`, sorted by keyframe id, while `spill` is empty.
+    inline: [(KfId, u32); OBS_INLINE],
+    /// All the entries, sorted by keyframe id, once there were more than fit inline.
+    spill: Vec<(KfId, u32)>,
+}
+
+impl ObsMap {
+    /// No observations.
+    pub fn new() -> Self {
+        ObsMap::default()
+    }
+
+    /// The entries, sorted by keyframe id.
+    fn entries(&self) -> &[(KfId, u32)] {
+        if self.spill.is_empty() {
+            &self.inline[..self.n as usize]
+        } else {
+            &self.spill
+        }
+    }
+
+    fn find(&self, kf: &KfId) -> Result<usize, usize> {
+        self.entries().binary_search_by_key(kf, |e| e.0)
+    }
+
+    /// Number of observations.
+    pub fn len(&self) -> usize {
+        self.entries().len()
+    }
+
+    /// Whether there are none.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Whether keyframe `kf` observes the point.
+    pub fn contains_key(&self, kf: &KfId) -> bool {
+        self.find(kf).is_ok()
+    }
+
+    /// The keypoint index of `kf`'s observation.
+    pub fn get(&self, kf: &KfId) -> Option<&u32> {
+        let i = self.find(kf).ok()?;
+        Some(&self.entries()[i].1)
+    }
+
+    /// Sets `kf`'s observation to keypoint `idx`; returns the index it replaced.
+    pub fn insert(&mut self, kf: KfId, idx: u32) -> Option<u32> {
+        match self.find(&kf) {
+            Ok(i) => {
+                let slot = if self.spill.is_empty() {
+                    &mut self.inline[i]
+                } else {
+                    &mut self.spill[i]
+                };
+                Some(std::mem::replace(&mut slot.1, idx))
+            }
+            Err(i) => {
+                let n = self.n as usize;
+                if !self.spill.is_empty() {
+                    self.spill.insert(i, (kf, idx));
+                } else if n < OBS_INLINE {
+                    self.inline.copy_within(i..n, i + 1);
+                    self.inline[i] = (kf, idx);
+                    self.n += 1;
+                } else {
+                    self.spill.reserve(2 * OBS_INLINE);
+                    self.spill.extend_from_slice(&self.inline[..i]);
+                    self.spill.push((kf, idx));
+                    self.spill.extend_from_slice(&self.inline[i..n]);
+                    self.n = 0;
+                }
+                None
+            }
+        }
+    }
+
+    /// Removes `kf`'s observation; returns its keypoint index.
+    pub fn remove(&mut self, kf: &KfId) -> Option<u32> {
+        let i = self.find(kf).ok()?;
+        if self.spill.is_empty() {
+            let n = self.n as usize;
+            let v = self.inline[i].1;
+            self.inline.copy_within(i + 1..n, i);
+            self.n -= 1;
+            Some(v)
+        } else {
+            // Emptied, it reads as the (empty) inline storage again.
+            Some(self.spill.remove(i).1)
+        }
+    }
+
+    /// The observations in keyframe-id order.
+    pub fn iter(&self) -> impl Iterator<Item = (&KfId, &u32)> + '_ {
+        self.entries().iter().map(|(k, v)| (k, v))
+    }
+
+    /// The observing keyframes, ascending.
+    pub fn keys(&self) -> impl Iterator<Item = &KfId> + '_ {
+        self.entries().iter().map(|(k, _)| k)
+    }
+
+    /// The keypoint indices, in keyframe-id order.
+    pub fn values(&self) -> impl Iterator<Item = &u32> + '_ {
+        self.entries().iter().map(|(_, v)| v)
+    }
+}
+
+impl PartialEq for ObsMap {
+    fn eq(&self, other: &Self) -> bool {
+        self.entries() == other.entries()
+    }
+}
+
+impl Eq for ObsMap {}
+
+impl std::fmt::Debug for ObsMap {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_map().entries(self.iter()).finish()
+    }
+}
+
+impl<'a> IntoIterator for &'a ObsMap {
+    type Item = (&'a KfId, &'a u32);
+    type IntoIter = std::iter::Map<
+        std::slice::Iter<'a, (KfId, u32)>,
+        fn(&'a (KfId, u32)) -> (&'a KfId, &'a u32),
+    >;
+    fn into_iter(self) -> Self::IntoIter {
+        self.entries().iter().map(|(k, v)| (k, v))
+    }
+}
+
+/// The observations of an [`ObsMap`] by value, in keyframe-id order.
+#[derive(Debug)]
+pub struct ObsIntoIter {
+    map: ObsMap,
+    next: usize,
+}
+
+impl Iterator for ObsIntoIter {
+    type Item = (KfId, u32);
+    fn next(&mut self) -> Option<Self::Item> {
+        let e = self.map.entries().get(self.next).copied()?;
+        self.next += 1;
+        Some(e)
+    }
+}
+
+impl IntoIterator for ObsMap {
+    type Item = (KfId, u32);
+    type IntoIter = ObsIntoIter;
+    fn into_iter(self) -> Self::IntoIter {
+        ObsIntoIter { map: self, next: 0 }
+    }
 }
 
 impl MapPoint {
@@ -291,7 +459,7 @@ impl Map {
                 id,
                 pos,
                 descriptor,
-                obs: BTreeMap::new(),
+                obs: ObsMap::new(),
                 normal: Vector3::z(),
                 min_dist: 0.0,
                 max_dist: f64::INFINITY,
@@ -701,5 +869,66 @@ impl Map {
             return None;
         }
         Some((px, pyramid.predict_level(p.max_dist, dist), view_cos))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn obs_map_behaves_as_the_ordered_map_it_replaces() {
+        // Random inserts and removals on keys 0..20 (so the map spills past its inline
+        // entries and empties again): every operation returns what a BTreeMap returns and
+        // the contents iterate in the same order.
+        let mut state = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = |n: u64| {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state % n
+        };
+        let mut a = ObsMap::new();
+        let mut b: BTreeMap<KfId, u32> = BTreeMap::new();
+        let mut max_len = 0;
+        for step in 0..5000u32 {
+            let k = next(20) as KfId;
+            // Grow for a while, then shrink, then mix.
+            let insert = match step / 1000 {
+                0 => next(4) != 0,
+                1 => next(4) == 0,
+                _ => next(2) == 0,
+            };
+            if insert {
+                assert_eq!(a.insert(k, step), b.insert(k, step));
+            } else {
+                assert_eq!(a.remove(&k), b.remove(&k));
+            }
+            max_len = max_len.max(a.len());
+            assert_eq!(a.len(), b.len());
+            assert_eq!(a.is_empty(), b.is_empty());
+            assert_eq!(a.contains_key(&k), b.contains_key(&k));
+            assert_eq!(a.get(&k), b.get(&k));
+            assert!(a.iter().eq(b.iter()));
+            assert!(a.keys().eq(b.keys()));
+            assert!(a.values().eq(b.values()));
+            assert!((&a).into_iter().eq(&b));
+            assert!(a.clone().into_iter().eq(b.clone()));
+            assert_eq!(format!("{a:?}"), format!("{b:?}"));
+        }
+        assert!(max_len > OBS_INLINE, "the test reached {max_len} entries");
+        // Equality is by content, whatever the storage.
+        let mut inline = ObsMap::new();
+        let mut spilled = ObsMap::new();
+        for k in 0..(OBS_INLINE as KfId + 2) {
+            spilled.insert(k, k);
+        }
+        for k in 2..(OBS_INLINE as KfId + 2) {
+            spilled.remove(&k);
+        }
+        for k in 0..2 {
+            inline.insert(k, k);
+        }
+        assert_eq!(inline, spilled);
     }
 }

@@ -17,12 +17,11 @@ mod triangulation;
 
 use super::frame::ScalePyramid;
 use super::map::{KfId, Map, MpId};
-use super::optimizer::{bundle_adjust, BaObs, BaProblem, CHI2_2DOF};
+use super::optimizer::{bundle_adjust_with, BaObs, BaProblem, BaScratch, CHI2_2DOF};
 use super::self_check::SpeedLog;
 use crate::geometry::Camera;
-pub use job::{run_job, MappingJob};
+pub use job::{run_job, run_job_with, MappingJob};
 use nalgebra::Point2;
-use std::collections::{BTreeMap, BTreeSet};
 pub use triangulation::{NewPoint, Triangulation};
 
 /// A recent point is culled when found/visible falls below this (ORB-SLAM: 0.25).
@@ -70,6 +69,8 @@ pub struct LocalMapper {
     /// Ids of the points created from the last triangulation.
     ids: Vec<Option<MpId>>,
     fuse_scratch: super::fusion::FuseScratch,
+    /// Local BA buffers of the synchronous path ([`LocalMapper::process`]).
+    ba_scratch: BaScratch,
     /// Points fused so far.
     pub fused: u64,
     /// Points created so far.
@@ -102,7 +103,7 @@ impl LocalMapper {
         speed: &SpeedLog,
     ) {
         if let Some(mut job) = self.process_front(map, kf, camera, pyramid, cfg, speed, false) {
-            run_job(camera, pyramid, &mut job);
+            run_job_with(camera, pyramid, &mut job, &mut self.ba_scratch);
             let mut new_kf_points = Vec::new();
             self.apply_job(map, &mut job, camera, pyramid, &mut new_kf_points);
         }
@@ -268,7 +269,7 @@ pub fn local_bundle_adjust(
     window: usize,
 ) {
     if let Some(mut ba) = build_local_ba(map, kf, window, pyramid) {
-        solve_local_ba(camera, &mut ba);
+        solve_local_ba(camera, &mut ba, &mut BaScratch::default());
         apply_local_ba(map, &ba, camera, pyramid);
     }
 }
@@ -283,36 +284,61 @@ pub fn build_local_ba(
 ) -> Option<LocalBa> {
     let k = map.keyframes.get(&kf)?;
     let first_kf = map.keyframes.keys().next().copied().unwrap_or(kf);
-    let mut local: Vec<KfId> = vec![kf];
+    // Vectors sized once instead of ordered sets and maps (one allocation per node): the
+    // window is a few dozen keyframes (linear lookups), the points sorted and unique give
+    // the ascending order the set gave.
+    let mut local: Vec<KfId> = Vec::with_capacity(window.saturating_add(1).min(k.covis.len() + 1));
+    local.push(kf);
     local.extend(k.best_covisible(window));
-    let local_set: BTreeSet<KfId> = local.iter().copied().collect();
-    let mut point_set: BTreeSet<MpId> = BTreeSet::new();
+    let mut point_set: Vec<MpId> = Vec::with_capacity(
+        local
+            .iter()
+            .filter_map(|id| map.keyframes.get(id))
+            .map(|k| k.points.len())
+            .sum(),
+    );
     for id in &local {
         if let Some(k) = map.keyframes.get(id) {
             point_set.extend(k.points.iter().flatten().copied());
         }
     }
-    let mut fixed_count: BTreeMap<KfId, usize> = BTreeMap::new();
+    point_set.sort_unstable();
+    point_set.dedup();
+    let mut n_obs = 0;
+    let mut votes: Vec<KfId> = Vec::new();
     for mp in &point_set {
         if let Some(p) = map.points.get(mp) {
-            for o in p.obs.keys() {
-                if !local_set.contains(o) {
-                    *fixed_count.entry(*o).or_insert(0) += 1;
-                }
-            }
+            n_obs += p.obs.len();
+            votes.extend(p.obs.keys().copied().filter(|o| !local.contains(o)));
         }
     }
-    let mut fixed: Vec<(usize, KfId)> = fixed_count.into_iter().map(|(k, c)| (c, k)).collect();
+    votes.sort_unstable();
+    let mut fixed: Vec<(usize, KfId)> = Vec::new();
+    let mut i = 0;
+    while i < votes.len() {
+        let mut j = i;
+        while j < votes.len() && votes[j] == votes[i] {
+            j += 1;
+        }
+        fixed.push((j - i, votes[i]));
+        i = j;
+    }
+    drop(votes);
     fixed.sort_by(|a, b| b.0.cmp(&a.0).then(a.1.cmp(&b.1)));
     fixed.truncate(MAX_FIXED_KFS);
-    let mut cam_index: BTreeMap<KfId, usize> = BTreeMap::new();
-    let mut prob = BaProblem::default();
-    let mut cam_ids: Vec<KfId> = Vec::new();
+    let n_cams = local.len() + fixed.len();
+    let mut prob = BaProblem {
+        poses: Vec::with_capacity(n_cams),
+        fixed: Vec::with_capacity(n_cams),
+        points: Vec::with_capacity(point_set.len()),
+        obs: Vec::with_capacity(n_obs),
+        dist: Vec::new(),
+    };
+    let mut cam_ids: Vec<KfId> = Vec::with_capacity(n_cams);
     for id in local.iter().chain(fixed.iter().map(|(_, k)| k)) {
         if let Some(k) = map.keyframes.get(id) {
-            cam_index.insert(*id, prob.poses.len());
             prob.poses.push(k.tcw);
-            prob.fixed.push(!local_set.contains(id) || *id == first_kf);
+            prob.fixed.push(!local.contains(id) || *id == first_kf);
             cam_ids.push(*id);
         }
     }
@@ -322,8 +348,8 @@ pub fn build_local_ba(
             prob.fixed[pos] = true;
         }
     }
-    let mut point_ids: Vec<MpId> = Vec::new();
-    let mut obs_ref: Vec<(MpId, KfId)> = Vec::new();
+    let mut point_ids: Vec<MpId> = Vec::with_capacity(point_set.len());
+    let mut obs_ref: Vec<(MpId, KfId)> = Vec::with_capacity(n_obs);
     for mp in &point_set {
         let Some(p) = map.points.get(mp) else {
             continue;
@@ -331,7 +357,8 @@ pub fn build_local_ba(
         let pi = prob.points.len();
         let mut n = 0;
         for (kfid, &idx) in &p.obs {
-            let Some(&ci) = cam_index.get(kfid) else {
+            // The pose index of an observer in the problem (ids are distinct).
+            let Some(ci) = cam_ids.iter().position(|c| c == kfid) else {
                 continue;
             };
             let Some(k) = map.keyframes.get(kfid) else {
@@ -380,15 +407,16 @@ pub fn build_local_ba(
     })
 }
 
-/// Solves a local BA: a first pass, outliers (χ² > 5.991) excluded, a second pass.
-pub fn solve_local_ba(camera: &Camera, ba: &mut LocalBa) {
+/// Solves a local BA: a first pass, outliers (χ² > 5.991) excluded, a second pass, on the
+/// caller's reused buffers.
+pub fn solve_local_ba(camera: &Camera, ba: &mut LocalBa, scratch: &mut BaScratch) {
     let prob = &mut ba.prob;
     let mut skip = vec![false; prob.obs.len()];
-    bundle_adjust(camera, prob, BA_ITERS_FIRST, &skip);
+    bundle_adjust_with(camera, prob, BA_ITERS_FIRST, &skip, scratch);
     for (i, s) in skip.iter_mut().enumerate() {
         *s = prob.chi2(camera, i) > CHI2_2DOF;
     }
-    bundle_adjust(camera, prob, BA_ITERS_SECOND, &skip);
+    bundle_adjust_with(camera, prob, BA_ITERS_SECOND, &skip, scratch);
     if !prob.dist.is_empty() && tracing::enabled!(tracing::Level::TRACE) {
         let got: Vec<String> = prob
             .dist

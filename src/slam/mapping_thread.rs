@@ -15,7 +15,7 @@
 
 use super::branch::SlamBranch;
 use super::frame::ScalePyramid;
-use super::local_mapping::{run_job, MappingJob};
+use super::local_mapping::{run_job_with, MappingJob};
 use crate::geometry::Camera;
 use crossbeam::channel::{bounded, Receiver, Sender, TryRecvError};
 use serde::{Deserialize, Serialize};
@@ -87,8 +87,10 @@ impl MappingThread {
             .name(format!("slam-{name}-mapping"))
             .spawn(move || {
                 lower_this_threads_priority();
+                // The worker's local BA buffers, reused from job to job.
+                let mut scratch = super::optimizer::BaScratch::default();
                 for mut job in jrx.iter() {
-                    run_job(&camera, &pyramid, &mut job);
+                    run_job_with(&camera, &pyramid, &mut job, &mut scratch);
                     if rtx.send(job).is_err() {
                         break;
                     }

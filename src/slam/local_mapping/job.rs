@@ -6,7 +6,7 @@
 
 use super::super::frame::ScalePyramid;
 use super::super::map::{KfId, Map, MpId};
-use super::super::optimizer::BaObs;
+use super::super::optimizer::{BaObs, BaScratch};
 use super::{apply_local_ba, solve_local_ba, LocalBa, LocalMapper, Triangulation};
 use crate::geometry::Camera;
 use nalgebra::Point2;
@@ -31,6 +31,16 @@ pub struct MappingJob {
 /// new keyframe and their neighbour, a fixed pose when the neighbour is outside the BA's
 /// window), then the local BA.
 pub fn run_job(camera: &Camera, pyramid: &ScalePyramid, job: &mut MappingJob) {
+    run_job_with(camera, pyramid, job, &mut BaScratch::default());
+}
+
+/// [`run_job`] with the local BA on reused buffers (a mapper's or a worker's).
+pub fn run_job_with(
+    camera: &Camera,
+    pyramid: &ScalePyramid,
+    job: &mut MappingJob,
+    scratch: &mut BaScratch,
+) {
     if let Some(tri) = job.tri.as_mut() {
         if !tri.done {
             tri.run(camera, pyramid);
@@ -40,7 +50,7 @@ pub fn run_job(camera: &Camera, pyramid: &ScalePyramid, job: &mut MappingJob) {
         }
     }
     if let Some(ba) = job.ba.as_mut() {
-        solve_local_ba(camera, ba);
+        solve_local_ba(camera, ba, scratch);
     }
 }
 

@@ -28,7 +28,17 @@ fn run(mode: LocalMappingMode, lag: u32) -> Vec<(usize, Isometry3<f64>)> {
     let mut f = Features::default();
     let mut out = TrackOutput::default();
     let mut poses = Vec::new();
+    // `when_ready` applies the worker's result whenever it is done, and a keyframe waits for
+    // an idle worker: fed as fast as the loop runs, a loaded machine's worker finished too
+    // few jobs in the 90 frames (3 keyframes). Fed at the camera's pace, as in real time.
+    let start = std::time::Instant::now();
     for k in 0..N {
+        if mode == LocalMappingMode::WhenReady {
+            let due = std::time::Duration::from_micros(33_333 * k as u64);
+            if let Some(wait) = due.checked_sub(start.elapsed()) {
+                std::thread::sleep(wait);
+            }
+        }
         render(&sc, &cam, &gt_pose(k), &mut rng, &mut f);
         b.track(k as i64 * 33_333_333, &gray, &f, &mut out).unwrap();
         if out.state == TrackingState::Ok {

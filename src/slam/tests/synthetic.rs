@@ -162,18 +162,24 @@ fn errors(est: &[(Isometry3<f64>, Isometry3<f64>)]) -> (f64, f64, f64) {
     ((se / n).sqrt(), (re / n).sqrt(), path)
 }
 
+/// A branch for `context` with the default config (not `for_context`'s), named after it. The
+/// `unwrap`: a default config is valid, and a failure is the test failing.
+fn default_branch(context: Context, cam: &Camera) -> SlamBranch {
+    SlamBranch::new(
+        context.name(),
+        context,
+        cam.clone(),
+        BranchConfig::default(),
+    )
+    .unwrap()
+}
+
 #[test]
 fn synthetic_sequence_tracks_ground_truth() {
     let cam = camera();
     let sc = scene(2000, 7);
     let mut rng = Rng::new(99);
-    let mut b = SlamBranch::new(
-        "extra",
-        Context::Extra,
-        cam.clone(),
-        BranchConfig::default(),
-    )
-    .unwrap();
+    let mut b = default_branch(Context::Extra, &cam);
     let gray = opencv::core::Mat::default();
     let mut f = Features::default();
     let mut out = TrackOutput::default();
@@ -318,13 +324,7 @@ fn lost_branch_relocalises_when_revisiting() {
     let cam = camera();
     let sc = scene(2000, 11);
     let mut rng = Rng::new(5);
-    let mut b = SlamBranch::new(
-        "extra",
-        Context::Extra,
-        cam.clone(),
-        BranchConfig::default(),
-    )
-    .unwrap();
+    let mut b = default_branch(Context::Extra, &cam);
     let gray = opencv::core::Mat::default();
     let mut f = Features::default();
     let mut out = TrackOutput::default();
@@ -388,13 +388,7 @@ fn bad_input_never_panics_nor_reports_invented_poses() {
     let cam = camera();
     let sc = scene(2000, 3);
     let mut rng = Rng::new(1);
-    let mut b = SlamBranch::new(
-        "intra",
-        Context::Intra,
-        cam.clone(),
-        BranchConfig::default(),
-    )
-    .unwrap();
+    let mut b = default_branch(Context::Intra, &cam);
     let gray = opencv::core::Mat::default();
     let mut f = Features::default();
     let mut out = TrackOutput::default();
@@ -448,13 +442,7 @@ fn tracking_cost_at_1000_features() {
         let cam = camera();
         let sc = scene(2000, 7);
         let mut rng = Rng::new(99);
-        let mut b = SlamBranch::new(
-            "extra",
-            Context::Extra,
-            cam.clone(),
-            BranchConfig::default(),
-        )
-        .unwrap();
+        let mut b = default_branch(Context::Extra, &cam);
         b.set_local_mapping(mode).unwrap();
         let gray = opencv::core::Mat::default();
         let mut f = Features::default();

@@ -370,6 +370,21 @@ fn ground_truth_run_scores_zero_and_rotation_error_grows_as_predicted() {
         "measured {measured}, predicted {predicted}"
     );
     assert!(num(&r2, "/intra/rot_rmse_deg") > 0.3);
+    // The floor (the same metric on the ground-truth poses at the run's frames) is the GT
+    // run's error, whatever the run's poses: it measures the detector and the marker PnP.
+    for r_ in [&r, &r2] {
+        for ptr in [
+            "/markers/0/reproj_mean_px_1408_gt_poses",
+            "/markers_by_branch/intra/reproj_mean_px_1408_gt_poses",
+        ] {
+            let floor = num(r_, ptr);
+            assert!((floor - e0).abs() < 1e-9, "{ptr}: {floor} vs {e0}");
+        }
+    }
+    assert!(num(&r2, "/markers_by_branch/intra/reproj_mean_px_1408") > 100.0 * e0.max(1e-3));
+    // A branch without a scored marker has no floor either, and says why.
+    assert!(r2["markers_by_branch"]["extra"]["reproj_mean_px_1408_gt_poses"].is_null());
+    assert!(r2["markers_by_branch"]["extra"]["reproj_mean_px_1408_gt_poses_why"].is_string());
 
     // 3. The CLI path: one report, then the two runs side by side.
     let args = |run: Option<std::path::PathBuf>, compare: Option<Vec<std::path::PathBuf>>| {

@@ -115,6 +115,7 @@ pub fn markdown(report: &Value) -> String {
                     "reproj_mean_px",
                     "reproj_std_px",
                     "reproj_mean_px_1408",
+                    "reproj_mean_px_1408_gt_poses",
                 ];
                 let _ = writeln!(
                     md,

@@ -4,7 +4,9 @@
 use super::markers::{self, MarkerDetector, MarkerErrors, MarkerObs, REFERENCE_WIDTH_PX};
 use super::report::{branch_json, put, put_missing};
 use super::sections;
-use super::traj_metrics::{branch_metrics, BranchMetrics, RpeDelta, RPE_WINDOW_S, T_MAX_DIFF_S};
+use super::traj_metrics::{
+    self, branch_metrics, BranchMetrics, RpeDelta, RPE_WINDOW_S, T_MAX_DIFF_S,
+};
 use crate::capture::replay::ReplaySequence;
 use crate::geometry::Trajectory;
 use crate::Context;
@@ -165,7 +167,7 @@ pub fn evaluate(seq: &Path, run: &Path, out: &Path, opts: &EvalOptions) -> anyho
     }
 
     let detections = detect_markers(&sq, opts);
-    let marker_errs = markers_section(&sq, &detections, &trajs, &branches, opts, &mut rep);
+    let marker_errs = markers_section(&sq, &detections, &trajs, &gts, &branches, opts, &mut rep);
     online_section(&sq, run, &frame_t, &gts, &detections, opts, &mut rep);
     sections::split_section(&sq, run, opts, &mut rep);
     let audit = sections::overlays_section(
@@ -182,6 +184,17 @@ pub fn evaluate(seq: &Path, run: &Path, out: &Path, opts: &EvalOptions) -> anyho
     }
     insert_stats(&mut rep, stats);
     write_report(out, Value::Object(rep))
+}
+
+/// The ground-truth poses at the stamps of `stamps` that have one within `max_diff` (the
+/// frames a branch has a pose for), for the marker metric's floor.
+fn gt_at_stamps(gt: &Trajectory, stamps: &[f64], max_diff: f64) -> Trajectory {
+    let mut out = Trajectory::default();
+    for (i, k) in traj_metrics::matching_time_indices(stamps, &gt.stamps, max_diff) {
+        out.stamps.push(stamps[i]);
+        out.poses.push(gt.poses[k]);
+    }
+    out
 }
 
 /// `online`: the same trajectory metrics and marker errors for the poses each branch had at
@@ -225,7 +238,7 @@ fn online_section(
         trajs.insert(ctx, est);
     }
     let mut scratch = Map::new();
-    markers_section(sq, det, &trajs, &branches, opts, &mut scratch);
+    markers_section(sq, det, &trajs, gts, &branches, opts, &mut scratch);
     for k in ["markers_by_branch", "markers_why"] {
         if let Some(v) = scratch.remove(k) {
             o.insert(k.into(), v);
@@ -323,16 +336,21 @@ fn detect_markers(sq: &ReplaySequence, opts: &EvalOptions) -> Result<MarkerDetec
 }
 
 /// Marker reprojection errors of the trajectories `trajs` (`markers`, `markers_by_branch`
-/// in `rep`); returns the corner errors per branch (for the box plot).
+/// in `rep`); returns the corner errors per branch (for the box plot). Beside each figure,
+/// `*_gt_poses`: the same metric with the ground-truth poses at the frames the branch has a
+/// pose for (same t_0, same frames, scale 1) — the floor the detector and the marker PnP
+/// leave, below which no trajectory can score.
 fn markers_section(
     sq: &ReplaySequence,
     det: &Result<MarkerDetections, String>,
     trajs: &BTreeMap<Context, Result<Trajectory, String>>,
+    gts: &BTreeMap<Context, Result<Trajectory, String>>,
     branches: &BTreeMap<Context, BranchMetrics>,
     opts: &EvalOptions,
     rep: &mut Map<String, Value>,
 ) -> BTreeMap<Context, Vec<f64>> {
     let mut per_branch: BTreeMap<Context, Vec<f64>> = BTreeMap::new();
+    let mut floor_per_branch: BTreeMap<Context, Vec<f64>> = BTreeMap::new();
     let det = match det {
         Ok(d) => d,
         Err(why) => {
@@ -368,6 +386,33 @@ fn markers_section(
                 _ => Err("internal: no branch".into()),
             };
         o.insert("translation_scale".into(), json!(scale));
+        let floor = match (trajs.get(&s.frame), gts.get(&s.frame)) {
+            (Some(Ok(t)), Some(Ok(g))) if res.is_ok() => {
+                let at_est = gt_at_stamps(g, &t.stamps, opts.t_max_diff_s);
+                markers::reprojection_errors(&sq.camera, s, seen, &at_est, 1.0, opts.t_max_diff_s)
+                    .ok()
+                    .and_then(|e| {
+                        floor_per_branch
+                            .entry(s.frame)
+                            .or_default()
+                            .extend_from_slice(&e.errors_px);
+                        markers::mean_std(&e.errors_px)
+                    })
+            }
+            _ => None,
+        };
+        match floor {
+            Some((m, _)) => put(
+                &mut o,
+                "reproj_mean_px_1408_gt_poses",
+                &Ok(m * REFERENCE_WIDTH_PX / width),
+            ),
+            None => put_missing(
+                &mut o,
+                "reproj_mean_px_1408_gt_poses",
+                "no ground-truth floor: the branch scored no frame or the drive has no ground truth",
+            ),
+        }
         match res {
             Ok(e) => {
                 let (m, sd) = markers::mean_std(&e.errors_px).unwrap_or((f64::NAN, f64::NAN));
@@ -426,6 +471,21 @@ fn markers_section(
                     &Ok(sd * REFERENCE_WIDTH_PX / width),
                 );
                 o.insert("corners".into(), json!(per_branch[&ctx].len()));
+                match floor_per_branch
+                    .get(&ctx)
+                    .and_then(|v| markers::mean_std(v))
+                {
+                    Some((fm, _)) => put(
+                        &mut o,
+                        "reproj_mean_px_1408_gt_poses",
+                        &Ok(fm * REFERENCE_WIDTH_PX / width),
+                    ),
+                    None => put_missing(
+                        &mut o,
+                        "reproj_mean_px_1408_gt_poses",
+                        &format!("no {} ground truth to score", ctx.name()),
+                    ),
+                }
             }
             None => {
                 let why = format!("no {} marker was scored", ctx.name());
@@ -434,6 +494,7 @@ fn markers_section(
                     "reproj_std_px",
                     "reproj_mean_px_1408",
                     "reproj_std_px_1408",
+                    "reproj_mean_px_1408_gt_poses",
                 ] {
                     put_missing(&mut o, k, &why);
                 }

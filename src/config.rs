@@ -382,6 +382,20 @@ impl Config {
                 self.runtime.budget_ms
             ));
         }
+        for (name, b) in [("intra", &self.slam.intra), ("extra", &self.slam.extra)] {
+            let r = b.triangulation_min_baseline_ratio;
+            if !(r.is_finite() && r >= 0.0) {
+                return Err(format!(
+                    "slam.{name}.triangulation_min_baseline_ratio = {r} must be ≥ 0"
+                ));
+            }
+            let d = b.triangulation_min_parallax_deg;
+            if !(d.is_finite() && (0.0..90.0).contains(&d)) {
+                return Err(format!(
+                    "slam.{name}.triangulation_min_parallax_deg = {d} must be in [0, 90)"
+                ));
+            }
+        }
         self.models
             .validate()
             .map_err(|e| format!("models: {e:#}"))?;
@@ -423,6 +437,22 @@ mod tests {
     fn bad_value_is_named() {
         let e = Config::parse("[runtime]\nqueue_capacity = 0\n", "x.toml").unwrap_err();
         assert!(e.msg.contains("runtime.queue_capacity"), "{e}");
+        let e = Config::parse("[slam.extra]\ntriangulation_min_parallax_deg = 95.0\n", "x")
+            .unwrap_err();
+        assert!(
+            e.msg.contains("slam.extra.triangulation_min_parallax_deg"),
+            "{e}"
+        );
+        let e = Config::parse(
+            "[slam.intra]\ntriangulation_min_baseline_ratio = -1.0\n",
+            "x",
+        )
+        .unwrap_err();
+        assert!(
+            e.msg
+                .contains("slam.intra.triangulation_min_baseline_ratio"),
+            "{e}"
+        );
         let e = Config::parse("[runtime]\nmode = \"fast\"\n", "x.toml").unwrap_err();
         assert!(e.to_string().contains("x.toml:2"), "{e}");
     }

@@ -7,7 +7,7 @@
 
 use super::frame::{Frame, ScalePyramid};
 use super::initializer::{initialize, refine, InitConfig};
-use super::local_mapping::{LocalMapper, LocalMappingConfig};
+use super::local_mapping::{LocalMapper, LocalMappingConfig, TriangulationLimits};
 use super::map::{KfId, Map};
 use super::mapping_thread::MappingThread;
 
@@ -177,6 +177,10 @@ impl SlamBranch {
     pub(super) fn local_mapping_config(&self) -> LocalMappingConfig {
         LocalMappingConfig {
             triangulation_neighbours: self.cfg.triangulation_neighbours,
+            triangulation: TriangulationLimits {
+                min_baseline_ratio: self.cfg.triangulation_min_baseline_ratio,
+                max_parallax_cos: self.cfg.triangulation_min_parallax_deg.to_radians().cos(),
+            },
             local_window: self.cfg.local_window,
             bundle_adjust: true,
             cull_keyframes: self.cfg.cull_keyframes,

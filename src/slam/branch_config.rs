@@ -1,6 +1,7 @@
 //! A branch's settings (config `[slam.intra]` / `[slam.extra]`), its metric-scale options
 //! and its counters.
 
+use super::local_mapping::triangulation::{MAX_PARALLAX_COS, MIN_BASELINE_RATIO};
 use super::mapping_thread::LocalMappingMode;
 use super::self_check::SelfCheckConfig;
 use crate::context_kind::Context;
@@ -66,6 +67,15 @@ pub struct BranchConfig {
     pub local_window: usize,
     /// Covisible keyframes used to triangulate new points.
     pub triangulation_neighbours: usize,
+    /// Least baseline between a new keyframe and a neighbour, as a fraction of the
+    /// neighbour's median depth, to triangulate with it (ORB-SLAM monocular: 0.01). Measured
+    /// on the 480² drives (cabin marker error at 1408 px, urban / highway / garage, 0.89 /
+    /// 1.22 / 2.17 px with the defaults): 0.004 gave 2.53 / 0.85 / 1.87 px, 0.003 with a
+    /// 0.5° parallax 1.94 / 1.96 / 3.35 px — no setting better on all three.
+    pub triangulation_min_baseline_ratio: f64,
+    /// Least angle between the two rays of a new point, degrees (ORB-SLAM: 1.15°, a cosine
+    /// of 0.9998). 2.0° gave 2.37 / 1.38 / 1.59 px on the drives above.
+    pub triangulation_min_parallax_deg: f64,
     /// Fuse a new keyframe's points with its covisible keyframes' (ORB-SLAM's
     /// `SearchInNeighbors`). Off by default: measured on the synthetic drives it holds the
     /// world branch's scale (garage: local scale constant within 2 % over 90 frames instead
@@ -131,6 +141,8 @@ impl Default for BranchConfig {
             local_search_factor: 1.0,
             local_window: 10,
             triangulation_neighbours: 10,
+            triangulation_min_baseline_ratio: MIN_BASELINE_RATIO,
+            triangulation_min_parallax_deg: MAX_PARALLAX_COS.acos().to_degrees(),
             fuse_points: false,
             cull_keyframes: true,
             local_mapping: LocalMappingMode::Sync,

@@ -13,7 +13,7 @@
 //! point fixed by the branch's `LocalMappingMode` ([`LocalMapper::apply_job`]).
 
 mod job;
-mod triangulation;
+pub(crate) mod triangulation;
 
 use super::frame::ScalePyramid;
 use super::map::{KfId, Map, MpId};
@@ -22,7 +22,7 @@ use super::self_check::SpeedLog;
 use crate::geometry::Camera;
 pub use job::{run_job, run_job_with, MappingJob};
 use nalgebra::Point2;
-pub use triangulation::{NewPoint, Triangulation};
+pub use triangulation::{NewPoint, Triangulation, TriangulationLimits};
 
 /// A recent point is culled when found/visible falls below this (ORB-SLAM: 0.25).
 const CULL_FOUND_RATIO: f64 = 0.25;
@@ -47,6 +47,8 @@ const MAX_FIXED_KFS: usize = 20;
 pub struct LocalMappingConfig {
     /// Covisible keyframes used for triangulation (ORB-SLAM monocular: 20).
     pub triangulation_neighbours: usize,
+    /// When new points are triangulated (baseline and parallax).
+    pub triangulation: TriangulationLimits,
     /// Covisible keyframes free in the local BA (with the new one).
     pub local_window: usize,
     /// Whether the local BA runs.
@@ -137,7 +139,7 @@ impl LocalMapper {
         let mut deferred = None;
         if defer_triangulation && !cfg.fuse {
             let mut tri = self.spare_tri.take().unwrap_or_default();
-            if tri.fill(map, kf, cfg.triangulation_neighbours) {
+            if tri.fill(map, kf, cfg.triangulation_neighbours, cfg.triangulation) {
                 deferred = Some(tri);
             } else {
                 self.spare_tri = Some(tri);
@@ -219,7 +221,7 @@ impl LocalMapper {
         cfg: &LocalMappingConfig,
     ) {
         let mut tri = self.spare_tri.take().unwrap_or_default();
-        if tri.fill(map, kf, cfg.triangulation_neighbours) {
+        if tri.fill(map, kf, cfg.triangulation_neighbours, cfg.triangulation) {
             tri.run(camera, pyramid);
             self.add_points(map, &tri, pyramid);
         }

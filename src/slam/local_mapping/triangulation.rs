@@ -18,9 +18,27 @@ use crate::geometry::Camera;
 use nalgebra::{Isometry3, Point3, Vector3};
 
 /// Least baseline / median depth for triangulating with a neighbour (ORB-SLAM: 0.01).
-const MIN_BASELINE_RATIO: f64 = 0.01;
-/// Largest parallax cosine for a new point (ORB-SLAM: 0.9998).
-const MAX_PARALLAX_COS: f64 = 0.9998;
+pub const MIN_BASELINE_RATIO: f64 = 0.01;
+/// Largest parallax cosine for a new point (ORB-SLAM: 0.9998, i.e. 1.15°).
+pub const MAX_PARALLAX_COS: f64 = 0.9998;
+
+/// When a keyframe pair and a ray pair are triangulated (ORB-SLAM's monocular tests).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TriangulationLimits {
+    /// Least baseline / the neighbour's median depth (ORB-SLAM: 0.01).
+    pub min_baseline_ratio: f64,
+    /// Largest cosine of the angle between the two rays (ORB-SLAM: 0.9998).
+    pub max_parallax_cos: f64,
+}
+
+impl Default for TriangulationLimits {
+    fn default() -> Self {
+        Self {
+            min_baseline_ratio: MIN_BASELINE_RATIO,
+            max_parallax_cos: MAX_PARALLAX_COS,
+        }
+    }
+}
 /// Scale-consistency factor on top of the pyramid's scale factor (ORB-SLAM: 1.5).
 const RATIO_FACTOR: f64 = 1.5;
 /// Epipolar band half-width in σ units (√3.84).
@@ -106,15 +124,24 @@ pub struct Triangulation {
     covis_pairs: Vec<(u32, KfId)>,
     /// Depth buffer of the neighbours' median depths.
     depths: Vec<f64>,
+    /// The limits of this step (set by [`Triangulation::fill`]).
+    limits: TriangulationLimits,
 }
 
 impl Triangulation {
-    /// Copies keyframe `kf` and its `neighbours` best covisible keyframes out of `map`.
-    /// `false` when `kf` is not in the map.
-    pub fn fill(&mut self, map: &Map, kf: KfId, neighbours: usize) -> bool {
+    /// Copies keyframe `kf` and its `neighbours` best covisible keyframes out of `map`;
+    /// [`Triangulation::run`] will apply `limits`. `false` when `kf` is not in the map.
+    pub fn fill(
+        &mut self,
+        map: &Map,
+        kf: KfId,
+        neighbours: usize,
+        limits: TriangulationLimits,
+    ) -> bool {
         let Some(k1) = map.keyframes.get(&kf) else {
             return false;
         };
+        self.limits = limits;
         self.k1.fill(k1, None);
         self.n_used = 0;
         k1.best_covisible_into(neighbours, &mut self.covis_pairs, &mut self.covis);
@@ -155,7 +182,7 @@ impl Triangulation {
             let Some(md) = k2.median_depth else {
                 continue;
             };
-            if baseline / md.max(1e-12) < MIN_BASELINE_RATIO {
+            if baseline / md.max(1e-12) < self.limits.min_baseline_ratio {
                 continue;
             }
             let t21 = k2.tcw * k1.tcw.inverse();
@@ -176,7 +203,7 @@ impl Triangulation {
                 let b1 = k1.bearings[i as usize];
                 let b2 = k2.bearings[j as usize];
                 let ray_cos = (r21 * b1).dot(&b2);
-                if ray_cos > MAX_PARALLAX_COS {
+                if ray_cos > self.limits.max_parallax_cos {
                     continue;
                 }
                 let Some(x1) = triangulate(&b1, &b2, &r21, &tv) else {

@@ -102,6 +102,7 @@ fn three_keyframe_map() -> Map {
 fn config(bundle_adjust: bool) -> LocalMappingConfig {
     LocalMappingConfig {
         triangulation_neighbours: 10,
+        triangulation: Default::default(),
         local_window: 10,
         bundle_adjust,
         cull_keyframes: true,
@@ -186,6 +187,37 @@ fn deferred_triangulation_joins_the_local_ba() {
         let d = k.tcw.inverse() * b.keyframes[id].tcw;
         assert!(d.translation.vector.norm() < 1e-9 && d.rotation.angle() < 1e-9);
     }
+}
+
+#[test]
+fn triangulation_limits_gate_the_new_points() {
+    // Points created in place with the given limits (the default's count is > 100 above).
+    let created = |limits: TriangulationLimits| {
+        let mut map = three_keyframe_map();
+        let mut mapper = LocalMapper::default();
+        let cfg = LocalMappingConfig {
+            triangulation: limits,
+            ..config(false)
+        };
+        let cam = camera();
+        let pyramid = ScalePyramid::new(1.2, 8);
+        mapper.process(&mut map, 2, &cam, &pyramid, &cfg, &SpeedLog::default());
+        mapper.created
+    };
+    let default = created(TriangulationLimits::default());
+    assert!(default > 100, "{default}");
+    // A baseline longer than any neighbour's median depth: no pair is tried.
+    let far = TriangulationLimits {
+        min_baseline_ratio: 1e6,
+        ..Default::default()
+    };
+    assert_eq!(created(far), 0);
+    // A parallax of 60° no ray pair of these keyframes reaches.
+    let steep = TriangulationLimits {
+        max_parallax_cos: 60f64.to_radians().cos(),
+        ..Default::default()
+    };
+    assert_eq!(created(steep), 0);
 }
 
 fn empty_job(kf: KfId) -> Box<MappingJob> {

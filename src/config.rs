@@ -87,8 +87,8 @@ pub struct InputConfig {
     pub max_side: u32,
     /// Read and decode the whole drive into memory before the run (frames then arrive
     /// decoded, as from a live camera: the replay format's PNG decoding is off the clock).
-    /// For benchmarks; at most 4 GiB of decoded frames, one loop. `seer-var run --preload`
-    /// sets it.
+    /// For benchmarks; at most 4 GiB of decoded frames, decoded once and replayed from memory
+    /// on every loop (`loop = N`). `seer-var run --preload` sets it.
     pub preload: bool,
 }
 

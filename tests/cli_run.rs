@@ -239,4 +239,19 @@ fn loop_replays_the_drive_with_increasing_times() {
         stats["rss_mb_by_frame"]["15"].as_f64().map(|v| v > 0.0),
         Some(true)
     );
+    // Preloaded, the drive is decoded once and looped from memory: the same run.
+    let pre = tmp.path().join("run-preloaded");
+    let o = bin()
+        .args(["run", "--loop", "3", "--preload", "--input"])
+        .arg(&drive)
+        .arg("--out")
+        .arg(&pre)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(read_stats(&pre.join("stats.json")).unwrap()["frames_in"], 15);
+    assert_eq!(
+        std::fs::read(pre.join("overlays.jsonl")).unwrap(),
+        std::fs::read(out.join("overlays.jsonl")).unwrap()
+    );
 }

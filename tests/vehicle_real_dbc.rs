@@ -9,6 +9,62 @@ use std::path::PathBuf;
 
 const DATA: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/can/");
 
+/// X(t) at a frame equals what the synthesiser wrote to the bus for it (`at`: which loop).
+fn assert_ground_truth(
+    s: &seer_var::vehicle::VehicleState,
+    f: &seer_var::synth::FrameTruth,
+    at: &str,
+) {
+    match (s.speed_mps, f.can_speed_mps) {
+        (Some(a), Some(b)) => assert!(
+            (a - b).abs() < 1e-9,
+            "{at}frame {}: speed {a} vs {b}",
+            f.index
+        ),
+        (a, b) => assert_eq!(a.is_some(), b.is_some(), "{at}frame {}", f.index),
+    }
+    match (s.fuel_frac, f.can_fuel_frac) {
+        (Some(a), Some(b)) => assert!(
+            (a - b).abs() < 1e-9,
+            "{at}frame {}: fuel {a} vs {b}",
+            f.index
+        ),
+        (a, b) => assert_eq!(a.is_some(), b.is_some(), "{at}frame {}", f.index),
+    }
+}
+
+/// A looped drive loops its CAN log in step: at every frame of every loop, X(t) is what it
+/// was at that frame in the drive (the runtime's `--loop N`).
+#[test]
+fn a_looped_drive_replays_its_can_log_in_step() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().join("drive");
+    let mut cfg = seer_var::synth::SynthConfig::preset("highway").expect("preset");
+    cfg.frames = 24;
+    cfg.size = 64;
+    let summary = match seer_var::synth::synthesize(&cfg, &out) {
+        Ok(s) => s,
+        Err(e) => panic!("synthesize: {e:#}"),
+    };
+    let seq = ReplaySequence::open(&out).expect("the synthetic drive opens");
+    let shift = seer_var::capture::replay_source::LoopShift::of(&seq);
+    let mut feed =
+        VehicleFeed::from_replay(&seq, &VehicleConfig::default()).unwrap_or_else(|e| panic!("{e}"));
+    assert!(feed.loop_replay(3, seq.frames[0].t_ns, shift.dt_ns));
+    for l in 0..3 {
+        for f in &summary.frames {
+            let (_, t) = shift.apply(l, f.index, f.t_ns);
+            let s = feed.advance_to(t).expect("replay");
+            assert_ground_truth(&s, f, &format!("loop {l}, "));
+        }
+    }
+    let st = feed.stats();
+    assert!(
+        st.source.loop_skipped > 0,
+        "the log's tail is left out of loops 0 and 1"
+    );
+}
+
 /// Replaying a synthetic drive's can.log gives, at every frame time, the speed and fuel of
 /// the latest CAN message the synthesiser wrote (its ground truth at the DBC's resolution),
 /// and speed within one resolution step (0.01 km/h) of the true speed at that message.
@@ -35,18 +91,7 @@ fn synthetic_drive_replays_to_its_ground_truth() {
     for f in &summary.frames {
         let s = feed.advance_to(f.t_ns).expect("replay");
         assert_eq!(reader.state_at(f.t_ns), s);
-        match (s.speed_mps, f.can_speed_mps) {
-            (Some(a), Some(b)) => {
-                assert!((a - b).abs() < 1e-9, "frame {}: speed {a} vs {b}", f.index)
-            }
-            (a, b) => assert_eq!(a.is_some(), b.is_some(), "frame {}", f.index),
-        }
-        match (s.fuel_frac, f.can_fuel_frac) {
-            (Some(a), Some(b)) => {
-                assert!((a - b).abs() < 1e-9, "frame {}: fuel {a} vs {b}", f.index)
-            }
-            (a, b) => assert_eq!(a.is_some(), b.is_some(), "frame {}", f.index),
-        }
+        assert_ground_truth(&s, f, "");
     }
     let st = feed.stats();
     assert!(

@@ -5,8 +5,11 @@
 //! decoded, without the replay format's PNG decoding on the clock (at 1408² that is about
 //! 30 ms of CPU per frame, RGB and depth). Frames are copied into the pipeline's pooled
 //! buffers (no allocation after warm-up); unreadable frames stay skipped, in order, so the
-//! run's counts are those of the plain replay.
+//! run's counts are those of the plain replay. A replay drive can be played several times
+//! (`--loop N --preload`, for long runs: RSS flatness behind a camera), decoded once, with
+//! the replay's own time and number shift per loop ([`LoopShift`]).
 
+use super::replay_source::LoopShift;
 use super::{FillOutcome, Frame, FrameAux, FrameSource, SourceEvent};
 use crate::geometry::Camera;
 use opencv::core::Mat;
@@ -30,13 +33,17 @@ enum Entry {
     },
 }
 
-/// Every frame of an inner source, decoded in memory, played back once.
+/// Every frame of an inner source, decoded in memory, played back once (or
+/// [`PreloadedSource::with_loops`] times).
 pub struct PreloadedSource {
     name: String,
     camera: Camera,
     fps: f64,
     entries: Vec<Entry>,
     next: usize,
+    loops: usize,
+    loop_i: usize,
+    shift: LoopShift,
 }
 
 impl PreloadedSource {
@@ -93,7 +100,21 @@ impl PreloadedSource {
             fps: inner.fps(),
             entries,
             next: 0,
+            loops: 1,
+            loop_i: 0,
+            shift: LoopShift {
+                dt_ns: 0,
+                dindex: 0,
+            },
         })
+    }
+
+    /// Plays the frames `n` times in a row (`n ≥ 1`; 0 is taken as 1), loop `l` shifted by
+    /// `l × shift` (a looped replay's: [`super::replay_source::ReplaySource::loop_shift`]).
+    pub fn with_loops(mut self, n: usize, shift: LoopShift) -> Self {
+        self.loops = n.max(1);
+        self.shift = shift;
+        self
     }
 }
 
@@ -111,7 +132,7 @@ impl FrameSource for PreloadedSource {
     }
 
     fn len_hint(&self) -> Option<usize> {
-        Some(self.entries.len())
+        Some(self.entries.len() * self.loops)
     }
 
     fn next_event(&mut self) -> anyhow::Result<SourceEvent> {
@@ -119,13 +140,18 @@ impl FrameSource for PreloadedSource {
     }
 
     fn next_into(&mut self, frame: &mut Frame, aux: &mut FrameAux) -> anyhow::Result<FillOutcome> {
+        if self.next >= self.entries.len() && self.loop_i + 1 < self.loops {
+            self.loop_i += 1;
+            self.next = 0;
+        }
         let Some(e) = self.entries.get(self.next) else {
             return Ok(FillOutcome::End);
         };
         self.next += 1;
+        let (l, shift) = (self.loop_i, self.shift);
         match e {
             Entry::Skipped { index, reason } => Ok(FillOutcome::Skipped {
-                index: *index,
+                index: index.map(|i| shift.apply(l, i, 0).0),
                 reason: reason.clone(),
             }),
             Entry::Frame {
@@ -135,8 +161,7 @@ impl FrameSource for PreloadedSource {
                 depth_mm,
                 labels_png,
             } => {
-                frame.index = *index;
-                frame.t_ns = *t_ns;
+                (frame.index, frame.t_ns) = shift.apply(l, *index, *t_ns);
                 image.copy_to(&mut frame.image)?;
                 aux.has_depth = false;
                 if let (Some(d), false) = (depth_mm, aux.skip_depth) {
@@ -162,19 +187,10 @@ mod tests {
     use crate::capture::replay_source::tests::drive;
     use crate::capture::replay_source::ReplaySource;
 
-    #[test]
-    fn plays_back_what_the_replay_gives_frame_by_frame_skips_included() {
-        let tmp = tempfile::tempdir().unwrap();
-        drive(tmp.path(), 4);
-        // The third frame's image (number 5) is corrupt: both sources skip it, in order.
-        std::fs::write(tmp.path().join("frames/000005.png"), b"not a png").unwrap();
-        let seq = ReplaySequence::open(tmp.path()).unwrap();
-        let mut plain = ReplaySource::new(seq.clone()).with_aux(true, true);
-        let mut pre =
-            PreloadedSource::new(Box::new(ReplaySource::new(seq).with_aux(true, true))).unwrap();
-        assert_eq!(pre.len_hint(), Some(4));
-        let new_frame = || Frame::default();
-        let (mut fa, mut fb) = (new_frame(), new_frame());
+    /// Pulls `plain` and `pre` side by side until both end; asserts they give the same
+    /// frames (numbers, times, pixels, depth, labels) and skips; returns the frames seen.
+    fn assert_same_stream(plain: &mut dyn FrameSource, pre: &mut dyn FrameSource) -> usize {
+        let (mut fa, mut fb) = (Frame::default(), Frame::default());
         let (mut aa, mut ab) = (FrameAux::default(), FrameAux::default());
         let mut frames = 0;
         loop {
@@ -186,8 +202,8 @@ mod tests {
                     FillOutcome::Skipped { index: ia, .. },
                     FillOutcome::Skipped { index: ib, .. },
                 ) => {
-                    assert_eq!(ia, Some(5));
-                    assert_eq!(ib, Some(5));
+                    assert!(ia.is_some());
+                    assert_eq!(ia, ib);
                 }
                 (FillOutcome::Frame, FillOutcome::Frame) => {
                     frames += 1;
@@ -203,7 +219,41 @@ mod tests {
                 _ => panic!("the preloaded source diverged from the replay"),
             }
         }
-        assert_eq!(frames, 3);
+        frames
+    }
+
+    #[test]
+    fn plays_back_what_the_replay_gives_frame_by_frame_skips_included() {
+        let tmp = tempfile::tempdir().unwrap();
+        drive(tmp.path(), 4);
+        // The third frame's image (number 5) is corrupt: both sources skip it, in order.
+        std::fs::write(tmp.path().join("frames/000005.png"), b"not a png").unwrap();
+        let seq = ReplaySequence::open(tmp.path()).unwrap();
+        let mut plain = ReplaySource::new(seq.clone()).with_aux(true, true);
+        let mut pre =
+            PreloadedSource::new(Box::new(ReplaySource::new(seq).with_aux(true, true))).unwrap();
+        assert_eq!(pre.len_hint(), Some(4));
+        assert_eq!(assert_same_stream(&mut plain, &mut pre), 3);
+    }
+
+    #[test]
+    fn loops_as_the_looped_replay_does() {
+        let tmp = tempfile::tempdir().unwrap();
+        drive(tmp.path(), 4);
+        std::fs::write(tmp.path().join("frames/000005.png"), b"not a png").unwrap();
+        let seq = ReplaySequence::open(tmp.path()).unwrap();
+        let mut plain = ReplaySource::new(seq.clone())
+            .with_aux(true, true)
+            .with_loops(3);
+        let once = ReplaySource::new(seq).with_aux(true, true);
+        let shift = once.loop_shift();
+        assert!(shift.dt_ns > 0 && shift.dindex > 0);
+        let mut pre = PreloadedSource::new(Box::new(once))
+            .unwrap()
+            .with_loops(3, shift);
+        assert_eq!(pre.len_hint(), Some(12));
+        // Three loops of three good frames; numbers and times as the replay's, so increasing.
+        assert_eq!(assert_same_stream(&mut plain, &mut pre), 9);
     }
 
     #[test]

@@ -42,15 +42,24 @@ pub struct ReplaySource {
     label_paths: Vec<Option<PathBuf>>,
     /// File bytes, reused for every read.
     buf: Vec<u8>,
-    /// Time added per loop, ns.
-    loop_dt_ns: i64,
-    /// Frame number added per loop.
-    loop_dindex: u64,
+    /// Time and number added per loop.
+    shift: LoopShift,
 }
 
-impl ReplaySource {
-    /// A source over an opened sequence (frames only, played once).
-    pub fn new(seq: ReplaySequence) -> Self {
+/// What loop `l` of a looped replay adds to each recorded frame time and number (see the
+/// module documentation); shared with the preloaded source, which loops the same way.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct LoopShift {
+    /// Time added per loop, ns (span + one period).
+    pub dt_ns: i64,
+    /// Frame number added per loop (last number + 1).
+    pub dindex: u64,
+}
+
+impl LoopShift {
+    /// The shift of a looped `seq`: span + mean period, last number + 1 (a one-frame drive's
+    /// period from its fps).
+    pub fn of(seq: &ReplaySequence) -> LoopShift {
         let n = seq.len();
         // An opened sequence has at least one frame; the fallbacks keep this total.
         let first_t = seq.frames.first().map_or(0, |f| f.t_ns);
@@ -61,6 +70,21 @@ impl ReplaySource {
         } else {
             (NS_PER_S / seq.meta.fps).round() as i64
         };
+        LoopShift {
+            dt_ns: span + period.max(1),
+            dindex: last_index + 1,
+        }
+    }
+
+    /// The frame number and time of a recorded (`index`, `t_ns`) in loop `l` (0 = as recorded).
+    pub fn apply(&self, l: usize, index: u64, t_ns: i64) -> (u64, i64) {
+        (index + l as u64 * self.dindex, t_ns + l as i64 * self.dt_ns)
+    }
+}
+
+impl ReplaySource {
+    /// A source over an opened sequence (frames only, played once).
+    pub fn new(seq: ReplaySequence) -> Self {
         ReplaySource {
             next: 0,
             loops: 1,
@@ -69,8 +93,7 @@ impl ReplaySource {
             depth_worker: None,
             label_paths: Vec::new(),
             buf: Vec::new(),
-            loop_dt_ns: span + period.max(1),
-            loop_dindex: last_index + 1,
+            shift: LoopShift::of(&seq),
             seq,
         }
     }
@@ -110,6 +133,11 @@ impl ReplaySource {
         self
     }
 
+    /// What each loop adds to frame times and numbers.
+    pub fn loop_shift(&self) -> LoopShift {
+        self.shift
+    }
+
     /// The sequence.
     pub fn sequence(&self) -> &ReplaySequence {
         &self.seq
@@ -118,11 +146,7 @@ impl ReplaySource {
     /// Row `i`'s frame number and time in the current loop.
     fn entry(&self, i: usize) -> (u64, i64) {
         let e = self.seq.frames[i];
-        let l = self.loop_i as u64;
-        (
-            e.index + l * self.loop_dindex,
-            e.t_ns + l as i64 * self.loop_dt_ns,
-        )
+        self.shift.apply(self.loop_i, e.index, e.t_ns)
     }
 
     /// Decodes row `i` into `frame` and `aux`; the depth PNG on the depth thread meanwhile.

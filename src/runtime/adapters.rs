@@ -163,7 +163,20 @@ impl VehicleStage {
         seq: Option<&ReplaySequence>,
         config_dir: Option<&Path>,
     ) -> anyhow::Result<Self> {
-        let feed = VehicleFeed::open(&cfg.vehicle, seq, config_dir)?;
+        let mut feed = VehicleFeed::open(&cfg.vehicle, seq, config_dir)?;
+        if let (Some(s), true) = (seq, cfg.input.loops > 1) {
+            // A looped drive loops its CAN log too, on the frames' shift, so X(t) (speed for
+            // the world branch's check, fuel for the triggers) follows the frames.
+            let dt = crate::capture::replay_source::LoopShift::of(s).dt_ns;
+            let start = s.frames.first().map_or(0, |f| f.t_ns);
+            if !feed.loop_replay(cfg.input.loops, start, dt) && feed.is_live() {
+                tracing::warn!(
+                    "vehicle: the drive loops {} times but {} is a live bus: X(t) does not follow the loops",
+                    cfg.input.loops,
+                    feed.source_name()
+                );
+            }
+        }
         let reader = feed.reader();
         if cfg.runtime.mode == Mode::Realtime || feed.is_live() {
             let t0 = seq.and_then(|s| s.frames.first()).map(|f| f.t_ns);
@@ -214,6 +227,9 @@ impl Stage for VehicleStage {
         stats.count("can_unknown_ids", vs.unknown_ids);
         stats.count("can_short_frames", vs.short_frames);
         stats.count("can_out_of_range", vs.out_of_range);
+        if vs.source.loop_skipped > 0 {
+            stats.count("can_loop_skipped", vs.source.loop_skipped);
+        }
         Ok(())
     }
 }

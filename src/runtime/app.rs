@@ -9,6 +9,7 @@ use super::adapters;
 use super::degrade::DegradeLadder;
 use super::pipeline::{Pipeline, PipelineOptions};
 use super::stats::RunStats;
+use crate::capture::preload::PreloadedSource;
 use crate::capture::replay::{ReplaySequence, ReplaySource};
 use crate::capture::FrameSource;
 use crate::config::{Config, Mode};
@@ -158,11 +159,14 @@ pub fn run_with_snapshots(
         Some(s) => {
             // Everything a replay frame needs is read and decoded on the source thread.
             let (depth, labels) = super::vision_stages::replay_aux_wanted(cfg, seq.as_ref());
-            Box::new(
-                ReplaySource::new(s.clone())
-                    .with_aux(depth, labels)
-                    .with_loops(cfg.input.loops),
-            )
+            let replay = ReplaySource::new(s.clone()).with_aux(depth, labels);
+            if cfg.input.preload {
+                // Decoded once, looped in memory with the replay's own shift per loop.
+                let shift = replay.loop_shift();
+                Box::new(PreloadedSource::new(Box::new(replay))?.with_loops(cfg.input.loops, shift))
+            } else {
+                Box::new(replay.with_loops(cfg.input.loops))
+            }
         }
         None => {
             anyhow::ensure!(
@@ -170,18 +174,13 @@ pub fn run_with_snapshots(
                 "[input] loop = {} needs a replay drive as input, not {spec:?}",
                 cfg.input.loops
             );
-            crate::capture::open_source(&spec)?
+            let live = crate::capture::open_source(&spec)?;
+            if cfg.input.preload {
+                Box::new(PreloadedSource::new(live)?)
+            } else {
+                live
+            }
         }
-    };
-    let source: Box<dyn FrameSource> = if cfg.input.preload {
-        anyhow::ensure!(
-            cfg.input.loops == 1,
-            "[input] preload plays the drive once; it cannot be combined with loop = {}",
-            cfg.input.loops
-        );
-        Box::new(crate::capture::preload::PreloadedSource::new(source)?)
-    } else {
-        source
     };
     let fps = source.fps();
     let budget_ms = if cfg.runtime.budget_ms > 0.0 {

@@ -176,6 +176,14 @@ impl VehicleFeed {
         ))
     }
 
+    /// Plays a recorded log `loops` times in step with a looped replay drive (first frame at
+    /// `start_ns`, loop `l` shifted by `l × dt_ns`, the drive's
+    /// [`crate::capture::replay_source::LoopShift`]); `false` when the source cannot loop (a
+    /// live bus, none).
+    pub fn loop_replay(&mut self, loops: usize, start_ns: i64, dt_ns: i64) -> bool {
+        self.source.set_loops(loops, start_ns, dt_ns)
+    }
+
     /// Whether the config asked for real-time replay (use [`spawn`](Self::spawn)).
     pub fn wants_realtime(&self) -> bool {
         self.realtime

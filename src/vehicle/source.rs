@@ -108,6 +108,8 @@ pub struct SourceCounters {
     pub error_frames: u64,
     /// The first malformed line, `"LINE: reason"`.
     pub first_malformed: Option<String>,
+    /// Frames of a looped log left out of a loop as stamped past the next loop's start.
+    pub loop_skipped: u64,
 }
 
 /// A stream of CAN frames on the drive's clock.
@@ -128,6 +130,12 @@ pub trait CanSource: Send {
     /// Real-time pacing for a replay (`None`: as fast as asked); `false` when the source has
     /// its own pace (a live bus) and ignores it.
     fn set_pacing(&mut self, _pacing: Option<Pacing>) -> bool {
+        false
+    }
+    /// Plays a recorded log `loops` times in a row, in step with a looped replay drive
+    /// whose first frame is at `start_ns` and whose loop `l` is shifted by `l × dt_ns`, so
+    /// X(t) follows the frames; `false` for sources that cannot loop (a live bus, none).
+    fn set_loops(&mut self, _loops: usize, _start_ns: i64, _dt_ns: i64) -> bool {
         false
     }
 }
@@ -160,10 +168,29 @@ pub struct Pacing {
     pub anchor: Instant,
 }
 
-/// `"candump:FILE"`: replays a `candump -l` log, frames in file order.
+/// `"candump:FILE"`: replays a `candump -l` log, frames in file order (once, or
+/// [`CanSource::set_loops`] times, re-reading the file). Looped, loop `l` plays the log's
+/// frames shifted by `l × dt`, leaving out (all loops but the last) those stamped at or past
+/// `start + dt`, the next loop's start; a loop's frames are held back until its first
+/// camera frame (`start + l × dt`), so a log that begins before the drive's first frame
+/// gives that pre-roll to every loop's first frame (in file order, stamps up to the pre-roll
+/// earlier than the previous loop's last). Each camera frame then sees the state its
+/// recorded frame saw.
 pub struct CandumpSource {
     name: String,
+    path: PathBuf,
     reader: CandumpReader<BufReader<File>>,
+    /// Loops to play, the one playing, the drive's first frame time, time added per loop.
+    loops: usize,
+    loop_i: usize,
+    loop_start_ns: i64,
+    loop_dt_ns: i64,
+    /// Frames read but left out (past the loop's end), this loop.
+    skipped: u64,
+    /// The peeked frame is not given before this time (its loop's start).
+    release_ns: i64,
+    /// Counters of the loops already played.
+    done: SourceCounters,
     /// The next frame, read ahead so `poll_until` can leave it for a later call.
     peeked: Option<CanFrame>,
     scratch: CanFrame,
@@ -174,16 +201,17 @@ pub struct CandumpSource {
 impl CandumpSource {
     /// Opens a log; the error names the file.
     pub fn open(path: &Path) -> Result<CandumpSource, VehicleError> {
-        let f = File::open(path).map_err(|e| {
-            VehicleError::new(
-                path.display(),
-                None,
-                format!("cannot open candump log: {e}"),
-            )
-        })?;
         Ok(CandumpSource {
             name: format!("candump:{}", path.display()),
-            reader: CandumpReader::new(BufReader::new(f)),
+            path: path.to_path_buf(),
+            reader: Self::reader(path)?,
+            loops: 1,
+            loop_i: 0,
+            loop_start_ns: 0,
+            loop_dt_ns: 0,
+            skipped: 0,
+            release_ns: i64::MIN,
+            done: SourceCounters::default(),
             peeked: None,
             scratch: CanFrame::default(),
             ended: false,
@@ -191,10 +219,46 @@ impl CandumpSource {
         })
     }
 
+    fn reader(path: &Path) -> Result<CandumpReader<BufReader<File>>, VehicleError> {
+        let f = File::open(path).map_err(|e| {
+            VehicleError::new(
+                path.display(),
+                None,
+                format!("cannot open candump log: {e}"),
+            )
+        })?;
+        Ok(CandumpReader::new(BufReader::new(f)))
+    }
+
     fn peek(&mut self) -> anyhow::Result<Option<CanFrame>> {
-        if self.peeked.is_none() && !self.ended {
+        while self.peeked.is_none() && !self.ended {
+            let more = self.loop_i + 1 < self.loops;
             if self.reader.next_frame(&mut self.scratch)? {
-                self.peeked = Some(self.scratch);
+                let t = self.scratch.t_ns;
+                if !(more && t >= self.loop_start_ns.saturating_add(self.loop_dt_ns)) {
+                    let shift = self.loop_i as i64 * self.loop_dt_ns;
+                    let mut f = self.scratch;
+                    f.t_ns += shift;
+                    self.release_ns = if self.loop_i > 0 {
+                        f.t_ns.max(self.loop_start_ns + shift)
+                    } else {
+                        f.t_ns
+                    };
+                    self.peeked = Some(f);
+                    continue;
+                }
+                // Past this loop's window: the rest of the file is skipped.
+                self.skipped += 1;
+                while self.reader.next_frame(&mut self.scratch)? {
+                    self.skipped += 1;
+                }
+            }
+            if more {
+                // The next loop re-reads the file; this loop's counters are kept.
+                self.done = self.counters();
+                self.skipped = 0;
+                self.reader = Self::reader(&self.path)?;
+                self.loop_i += 1;
             } else {
                 self.ended = true;
             }
@@ -211,7 +275,7 @@ impl CanSource for CandumpSource {
     fn poll_until(&mut self, until_ns: i64) -> anyhow::Result<CanPoll> {
         match self.peek()? {
             None => Ok(CanPoll::End),
-            Some(f) if f.t_ns <= until_ns => {
+            Some(f) if self.release_ns <= until_ns => {
                 self.peeked = None;
                 Ok(CanPoll::Frame(f))
             }
@@ -224,7 +288,7 @@ impl CanSource for CandumpSource {
             return Ok(CanPoll::End);
         };
         if let Some(p) = self.pacing {
-            let ahead_ns = f.t_ns.saturating_sub(p.anchor_t_ns);
+            let ahead_ns = self.release_ns.saturating_sub(p.anchor_t_ns);
             let due = p.anchor + Duration::from_nanos(ahead_ns.max(0) as u64);
             let now = Instant::now();
             if due > now {
@@ -244,14 +308,26 @@ impl CanSource for CandumpSource {
         true
     }
 
+    fn set_loops(&mut self, loops: usize, start_ns: i64, dt_ns: i64) -> bool {
+        self.loops = loops.max(1);
+        self.loop_start_ns = start_ns;
+        self.loop_dt_ns = dt_ns;
+        true
+    }
+
     fn counters(&self) -> SourceCounters {
         let c: &CandumpCounters = self.reader.counters();
+        let d = &self.done;
         SourceCounters {
-            frames: c.frames - u64::from(self.peeked.is_some()),
-            malformed_lines: c.malformed,
-            remote_frames: c.remote,
-            error_frames: c.error_frames,
-            first_malformed: c.first_malformed.map(|(l, why)| format!("line {l}: {why}")),
+            frames: d.frames + c.frames - self.skipped - u64::from(self.peeked.is_some()),
+            malformed_lines: d.malformed_lines + c.malformed,
+            remote_frames: d.remote_frames + c.remote,
+            error_frames: d.error_frames + c.error_frames,
+            first_malformed: d
+                .first_malformed
+                .clone()
+                .or_else(|| c.first_malformed.map(|(l, why)| format!("line {l}: {why}"))),
+            loop_skipped: d.loop_skipped + self.skipped,
         }
     }
 }
@@ -315,4 +391,80 @@ impl SourceSpec {
 /// Parses and opens a source spec in one step.
 pub fn open_source(spec: &str, base: Option<&Path>) -> Result<Box<dyn CanSource>, VehicleError> {
     SourceSpec::parse(spec, base)?.open()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A log with a pre-roll (0.95 s) before the drive's first frame (1.00 s), frames to
+    /// 1.09 s, a tail (1.12 s) past the next loop's start (1.10 s) and a malformed line,
+    /// opened for 3 loops of 0.1 s.
+    fn looped_log(dir: &Path) -> CandumpSource {
+        let log = dir.join("can.log");
+        std::fs::write(
+            &log,
+            "(0.950000) can0 123#09\n(1.000000) can0 123#01\n(1.050000) can0 123#02\n\
+             not a line\n(1.090000) can0 1A0#03\n(1.120000) can0 1A0#04\n",
+        )
+        .unwrap();
+        let mut src = CandumpSource::open(&log).unwrap();
+        assert!(src.set_loops(3, 1_000_000_000, 100_000_000));
+        src
+    }
+
+    #[test]
+    fn a_looped_log_replays_shifted_without_tails_and_sums_its_counters() {
+        let tmp = tempfile::tempdir().unwrap();
+        let mut src = looped_log(tmp.path());
+        let mut got = Vec::new();
+        while let CanPoll::Frame(f) = src.poll_until(i64::MAX).unwrap() {
+            got.push((f.t_ns / 1_000_000, f.data[0]));
+        }
+        // Loops 0 and 1 without the tail, each with the pre-roll; loop 2 with the tail.
+        let want = [
+            (950, 9),
+            (1000, 1),
+            (1050, 2),
+            (1090, 3),
+            (1050, 9),
+            (1100, 1),
+            (1150, 2),
+            (1190, 3),
+            (1150, 9),
+            (1200, 1),
+            (1250, 2),
+            (1290, 3),
+            (1320, 4),
+        ];
+        assert_eq!(got, want);
+        let c = src.counters();
+        assert_eq!((c.frames, c.loop_skipped, c.malformed_lines), (13, 2, 3));
+        assert!(c.first_malformed.is_some_and(|m| m.starts_with("line 4:")));
+        assert_eq!(src.poll_until(i64::MAX).unwrap(), CanPoll::End);
+    }
+
+    #[test]
+    fn a_loops_pre_roll_waits_for_its_first_camera_frame() {
+        let tmp = tempfile::tempdir().unwrap();
+        let mut src = looped_log(tmp.path());
+        let ms = |v: i64| v * 1_000_000;
+        let mut take = |until: i64| {
+            let mut n = Vec::new();
+            while let CanPoll::Frame(f) = src.poll_until(until).unwrap() {
+                n.push(f.data[0]);
+            }
+            n
+        };
+        // Loop 0's last camera frame (1.09 s) sees loop 0's state, not loop 1's pre-roll.
+        assert_eq!(take(ms(1090)), [9, 1, 2, 3]);
+        assert_eq!(take(ms(1099)), [] as [u8; 0]);
+        // Loop 1's first camera frame (1.10 s): the pre-roll, then the frame at its start.
+        assert_eq!(take(ms(1100)), [9, 1]);
+    }
+
+    #[test]
+    fn a_live_or_absent_bus_does_not_loop() {
+        assert!(!NoneSource.set_loops(3, 0, 1));
+    }
 }

@@ -389,6 +389,12 @@ impl Config {
                     "slam.{name}.triangulation_min_baseline_ratio = {r} must be ≥ 0"
                 ));
             }
+            let h = b.init_h_ambiguity_ratio;
+            if !(h.is_finite() && h > 0.0 && h <= 1.0) {
+                return Err(format!(
+                    "slam.{name}.init_h_ambiguity_ratio = {h} must be in (0, 1]"
+                ));
+            }
             let d = b.triangulation_min_parallax_deg;
             if !(d.is_finite() && (0.0..90.0).contains(&d)) {
                 return Err(format!(
@@ -453,6 +459,8 @@ mod tests {
                 .contains("slam.intra.triangulation_min_baseline_ratio"),
             "{e}"
         );
+        let e = Config::parse("[slam.intra]\ninit_h_ambiguity_ratio = 1.5\n", "x").unwrap_err();
+        assert!(e.msg.contains("slam.intra.init_h_ambiguity_ratio"), "{e}");
         let e = Config::parse("[runtime]\nmode = \"fast\"\n", "x.toml").unwrap_err();
         assert!(e.to_string().contains("x.toml:2"), "{e}");
     }

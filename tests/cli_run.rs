@@ -249,7 +249,10 @@ fn loop_replays_the_drive_with_increasing_times() {
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    assert_eq!(read_stats(&pre.join("stats.json")).unwrap()["frames_in"], 15);
+    assert_eq!(
+        read_stats(&pre.join("stats.json")).unwrap()["frames_in"],
+        15
+    );
     assert_eq!(
         std::fs::read(pre.join("overlays.jsonl")).unwrap(),
         std::fs::read(out.join("overlays.jsonl")).unwrap()

@@ -261,6 +261,7 @@ impl SlamBranch {
             min_parallax_deg: self.cfg.init_min_parallax_deg,
             min_triangulated: self.cfg.init_min_points,
             try_other_model: self.cfg.init_try_other_model,
+            h_ambiguity_ratio: self.cfg.init_h_ambiguity_ratio,
             ..InitConfig::default()
         };
         let Some(mut res) = initialize(

@@ -49,6 +49,10 @@ pub struct BranchConfig {
     /// `R_H` is rejected (ORB-SLAM: no; the cabin: yes, see `InitConfig::try_other_model`;
     /// the world: no, see `for_context`).
     pub init_try_other_model: bool,
+    /// Initialisation: a second homography decomposition with more than this fraction of
+    /// the best one's good points makes it ambiguous (ORB-SLAM `ReconstructH`: 0.75; by
+    /// default 0.7, as for the essential matrix; the cabin: 0.75, see `for_context`).
+    pub init_h_ambiguity_ratio: f64,
     /// Pose inliers needed to stay Ok (ORB-SLAM: 30; the world branch: 20, see `for_context`).
     pub min_inliers: usize,
     /// Pose inliers needed just after relocalisation (ORB-SLAM: 50).
@@ -133,6 +137,7 @@ impl Default for BranchConfig {
             init_min_parallax_deg: 1.0,
             init_min_points: 50,
             init_try_other_model: false,
+            init_h_ambiguity_ratio: 0.7,
             min_inliers: 30,
             min_inliers_after_reloc: 50,
             keyframe_min_frames: 2,
@@ -205,13 +210,29 @@ impl BranchConfig {
         /// and give the same trajectories. 1.0° also started the 480² drives one frame later
         /// and lost the 480² highway's map once with CAN (26 % ATE).
         const EXTRA_INIT_PARALLAX_DEG: f64 = 0.75;
+        /// Cabin branch: the homography's ambiguity ratio, ORB-SLAM's `ReconstructH` 0.75
+        /// (the world keeps 0.7). With 0.7 the 1408² highway's cabin map started only at
+        /// frame 17 (goal ≤ 15; coverage 0.947): from frame ~8 the homography had the
+        /// parallax, but its second decomposition kept 0.72–0.9 of the best one's good
+        /// points. With 0.75 it starts at frame 11 (ratio 0.715; coverage 0.967; rotation
+        /// 0.07 → 0.08°, marker error 0.95 → 1.18 px), the 1408² urban's at frame 9 instead
+        /// of 12 (marker error 1.83 → 0.74 px, rotation 0.18 → 0.13°); the 1408² garage and
+        /// the three 480² drives are unchanged. Against the ground truth on the highway, the
+        /// best decomposition was the closer one in 4 of 5 ambiguous frames; the essential
+        /// matrix's rotation was 0.2–0.5° off, so it cannot break the tie. The world branch
+        /// keeps 0.7: with 0.75 the synthetic street of `slam::tests::synthetic` started at
+        /// frame 1 on an ambiguous homography (ATE 1.7 % of path, rotation 1.8°).
+        const INTRA_H_AMBIGUITY_RATIO: f64 = 0.75;
         let base = BranchConfig {
             init_min_parallax_deg: INIT_PARALLAX_DEG,
             init_try_other_model: true,
             ..BranchConfig::default()
         };
         match context {
-            Context::Intra => base,
+            Context::Intra => BranchConfig {
+                init_h_ambiguity_ratio: INTRA_H_AMBIGUITY_RATIO,
+                ..base
+            },
             Context::Extra => BranchConfig {
                 new_map_after_s: EXTRA_NEW_MAP_AFTER_S,
                 min_inliers: EXTRA_MIN_INLIERS,

@@ -34,7 +34,8 @@ const REPROJ_TH2: f64 = 4.0;
 /// A triangulated point counts towards the parallax when its parallax cosine is below this.
 const PARALLAX_COS_COUNT: f64 = 0.99998;
 /// A second hypothesis within this fraction of the best one's good points makes the
-/// reconstruction ambiguous (ORB-SLAM: 0.7).
+/// reconstruction ambiguous (ORB-SLAM `ReconstructF`: 0.7; the homography's is
+/// [`InitConfig::h_ambiguity_ratio`]).
 const AMBIGUITY_RATIO: f64 = 0.7;
 /// Index into the parallaxes sorted largest first used as "the" parallax (ORB-SLAM: 50).
 const PARALLAX_RANK: usize = 50;
@@ -52,6 +53,10 @@ pub struct InitConfig {
     /// near-planar dashboard seen under mostly rotation makes the homography's two-fold
     /// decomposition ambiguous while the essential matrix resolves it).
     pub try_other_model: bool,
+    /// A second homography decomposition with more than this fraction of the best one's
+    /// good points makes it ambiguous (ORB-SLAM `ReconstructH`: 0.75; ours by default 0.7,
+    /// as for the essential matrix).
+    pub h_ambiguity_ratio: f64,
 }
 
 impl Default for InitConfig {
@@ -61,6 +66,7 @@ impl Default for InitConfig {
             min_triangulated: 50,
             min_good_fraction: 0.7,
             try_other_model: false,
+            h_ambiguity_ratio: AMBIGUITY_RATIO,
         }
     }
 }
@@ -407,9 +413,13 @@ fn check_model(
     }
     results.sort_by_key(|r| std::cmp::Reverse(r.0));
     let best = results.first()?;
+    let ratio = match model {
+        TwoViewModel::Homography => cfg.h_ambiguity_ratio,
+        TwoViewModel::Essential => AMBIGUITY_RATIO,
+    };
     let similar = results
         .iter()
-        .filter(|r| r.0 as f64 > AMBIGUITY_RATIO * best.0 as f64)
+        .filter(|r| r.0 as f64 > ratio * best.0 as f64)
         .count();
     let n_pts = best.2.iter().filter(|p| p.is_some()).count();
     let good_enough = model == TwoViewModel::Homography

@@ -15,31 +15,31 @@ fn assert_ground_truth(
     f: &seer_var::synth::FrameTruth,
     at: &str,
 ) {
-    match (s.speed_mps, f.can_speed_mps) {
-        (Some(a), Some(b)) => assert!(
-            (a - b).abs() < 1e-9,
-            "{at}frame {}: speed {a} vs {b}",
-            f.index
-        ),
-        (a, b) => assert_eq!(a.is_some(), b.is_some(), "{at}frame {}", f.index),
-    }
-    match (s.fuel_frac, f.can_fuel_frac) {
-        (Some(a), Some(b)) => assert!(
-            (a - b).abs() < 1e-9,
-            "{at}frame {}: fuel {a} vs {b}",
-            f.index
-        ),
-        (a, b) => assert_eq!(a.is_some(), b.is_some(), "{at}frame {}", f.index),
+    for (what, got, want) in [
+        ("speed", s.speed_mps, f.can_speed_mps),
+        ("fuel", s.fuel_frac, f.can_fuel_frac),
+    ] {
+        match (got, want) {
+            (Some(a), Some(b)) => {
+                assert!(
+                    (a - b).abs() < 1e-9,
+                    "{at}frame {}: {what} {a} vs {b}",
+                    f.index
+                )
+            }
+            (a, b) => assert_eq!(a.is_some(), b.is_some(), "{at}frame {}: {what}", f.index),
+        }
     }
 }
 
-/// A looped drive loops its CAN log in step: at every frame of every loop, X(t) is what it
-/// was at that frame in the drive (the runtime's `--loop N`).
-#[test]
-fn a_looped_drive_replays_its_can_log_in_step() {
-    let dir = tempfile::tempdir().expect("tempdir");
-    let out = dir.path().join("drive");
-    let mut cfg = seer_var::synth::SynthConfig::preset("highway").expect("preset");
+/// A 24-frame 64² synthetic drive of `preset` in `dir`, opened, with the feed of its own
+/// CAN set-up.
+fn synthetic_drive(
+    preset: &str,
+    dir: &std::path::Path,
+) -> (seer_var::synth::SynthSummary, ReplaySequence, VehicleFeed) {
+    let out = dir.join("drive");
+    let mut cfg = seer_var::synth::SynthConfig::preset(preset).expect("preset");
     cfg.frames = 24;
     cfg.size = 64;
     let summary = match seer_var::synth::synthesize(&cfg, &out) {
@@ -47,9 +47,18 @@ fn a_looped_drive_replays_its_can_log_in_step() {
         Err(e) => panic!("synthesize: {e:#}"),
     };
     let seq = ReplaySequence::open(&out).expect("the synthetic drive opens");
-    let shift = seer_var::capture::replay_source::LoopShift::of(&seq);
-    let mut feed =
+    let feed =
         VehicleFeed::from_replay(&seq, &VehicleConfig::default()).unwrap_or_else(|e| panic!("{e}"));
+    (summary, seq, feed)
+}
+
+/// A looped drive loops its CAN log in step: at every frame of every loop, X(t) is what it
+/// was at that frame in the drive (the runtime's `--loop N`).
+#[test]
+fn a_looped_drive_replays_its_can_log_in_step() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let (summary, seq, mut feed) = synthetic_drive("highway", dir.path());
+    let shift = seer_var::capture::replay_source::LoopShift::of(&seq);
     assert!(feed.loop_replay(3, seq.frames[0].t_ns, shift.dt_ns));
     for l in 0..3 {
         for f in &summary.frames {
@@ -71,17 +80,7 @@ fn a_looped_drive_replays_its_can_log_in_step() {
 #[test]
 fn synthetic_drive_replays_to_its_ground_truth() {
     let dir = tempfile::tempdir().expect("tempdir");
-    let out = dir.path().join("drive");
-    let mut cfg = seer_var::synth::SynthConfig::preset("urban").expect("preset");
-    cfg.frames = 24;
-    cfg.size = 64;
-    let summary = match seer_var::synth::synthesize(&cfg, &out) {
-        Ok(s) => s,
-        Err(e) => panic!("synthesize: {e:#}"),
-    };
-    let seq = ReplaySequence::open(&out).expect("the synthetic drive opens");
-    let mut feed =
-        VehicleFeed::from_replay(&seq, &VehicleConfig::default()).unwrap_or_else(|e| panic!("{e}"));
+    let (summary, _seq, mut feed) = synthetic_drive("urban", dir.path());
     assert!(
         feed.source_name().ends_with("can.log"),
         "{}",

@@ -102,10 +102,7 @@ impl PreloadedSource {
             next: 0,
             loops: 1,
             loop_i: 0,
-            shift: LoopShift {
-                dt_ns: 0,
-                dindex: 0,
-            },
+            shift: LoopShift::default(),
         })
     }
 
@@ -222,13 +219,18 @@ mod tests {
         frames
     }
 
+    /// A 4-frame drive in `dir` whose third frame's image (number 5) is corrupt: every
+    /// source skips it, in order.
+    fn drive_with_a_corrupt_frame(dir: &std::path::Path) -> ReplaySequence {
+        drive(dir, 4);
+        std::fs::write(dir.join("frames/000005.png"), b"not a png").unwrap();
+        ReplaySequence::open(dir).unwrap()
+    }
+
     #[test]
     fn plays_back_what_the_replay_gives_frame_by_frame_skips_included() {
         let tmp = tempfile::tempdir().unwrap();
-        drive(tmp.path(), 4);
-        // The third frame's image (number 5) is corrupt: both sources skip it, in order.
-        std::fs::write(tmp.path().join("frames/000005.png"), b"not a png").unwrap();
-        let seq = ReplaySequence::open(tmp.path()).unwrap();
+        let seq = drive_with_a_corrupt_frame(tmp.path());
         let mut plain = ReplaySource::new(seq.clone()).with_aux(true, true);
         let mut pre =
             PreloadedSource::new(Box::new(ReplaySource::new(seq).with_aux(true, true))).unwrap();
@@ -239,9 +241,7 @@ mod tests {
     #[test]
     fn loops_as_the_looped_replay_does() {
         let tmp = tempfile::tempdir().unwrap();
-        drive(tmp.path(), 4);
-        std::fs::write(tmp.path().join("frames/000005.png"), b"not a png").unwrap();
-        let seq = ReplaySequence::open(tmp.path()).unwrap();
+        let seq = drive_with_a_corrupt_frame(tmp.path());
         let mut plain = ReplaySource::new(seq.clone())
             .with_aux(true, true)
             .with_loops(3);

@@ -48,7 +48,7 @@ pub struct ReplaySource {
 
 /// What loop `l` of a looped replay adds to each recorded frame time and number (see the
 /// module documentation); shared with the preloaded source, which loops the same way.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct LoopShift {
     /// Time added per loop, ns (span + one period).
     pub dt_ns: i64,

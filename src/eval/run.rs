@@ -186,6 +186,9 @@ pub fn evaluate(seq: &Path, run: &Path, out: &Path, opts: &EvalOptions) -> anyho
     write_report(out, Value::Object(rep))
 }
 
+/// Report key of the marker metric's floor: the mean error at 1408 px with ground-truth poses.
+const FLOOR_KEY: &str = "reproj_mean_px_1408_gt_poses";
+
 /// The ground-truth poses at the stamps of `stamps` that have one within `max_diff` (the
 /// frames a branch has a pose for), for the marker metric's floor.
 fn gt_at_stamps(gt: &Trajectory, stamps: &[f64], max_diff: f64) -> Trajectory {
@@ -361,6 +364,14 @@ fn markers_section(
     };
     let (specs, obs, unreadable) = (&det.specs, &det.obs, &det.unreadable);
     let width = sq.meta.width as f64;
+    // The ground-truth poses at each branch's stamps, once per branch (for the floor).
+    let gt_at_branch: BTreeMap<Context, Trajectory> = trajs
+        .iter()
+        .filter_map(|(ctx, t)| match (t, gts.get(ctx)) {
+            (Ok(t), Some(Ok(g))) => Some((*ctx, gt_at_stamps(g, &t.stamps, opts.t_max_diff_s))),
+            _ => None,
+        })
+        .collect();
     let mut list = Vec::new();
     for s in specs {
         let mut o = Map::new();
@@ -386,10 +397,9 @@ fn markers_section(
                 _ => Err("internal: no branch".into()),
             };
         o.insert("translation_scale".into(), json!(scale));
-        let floor = match (trajs.get(&s.frame), gts.get(&s.frame)) {
-            (Some(Ok(t)), Some(Ok(g))) if res.is_ok() => {
-                let at_est = gt_at_stamps(g, &t.stamps, opts.t_max_diff_s);
-                markers::reprojection_errors(&sq.camera, s, seen, &at_est, 1.0, opts.t_max_diff_s)
+        let floor = match gt_at_branch.get(&s.frame) {
+            Some(g) if res.is_ok() => {
+                markers::reprojection_errors(&sq.camera, s, seen, g, 1.0, opts.t_max_diff_s)
                     .ok()
                     .and_then(|e| {
                         floor_per_branch
@@ -401,18 +411,13 @@ fn markers_section(
             }
             _ => None,
         };
-        match floor {
-            Some((m, _)) => put(
-                &mut o,
-                "reproj_mean_px_1408_gt_poses",
-                &Ok(m * REFERENCE_WIDTH_PX / width),
-            ),
-            None => put_missing(
-                &mut o,
-                "reproj_mean_px_1408_gt_poses",
-                "no ground-truth floor: the branch scored no frame or the drive has no ground truth",
-            ),
-        }
+        let floor = floor
+            .map(|(m, _)| m * REFERENCE_WIDTH_PX / width)
+            .ok_or_else(|| {
+                "no ground-truth floor: the branch scored no frame or the drive has no ground truth"
+                    .to_string()
+            });
+        put(&mut o, FLOOR_KEY, &floor);
         match res {
             Ok(e) => {
                 let (m, sd) = markers::mean_std(&e.errors_px).unwrap_or((f64::NAN, f64::NAN));
@@ -471,21 +476,12 @@ fn markers_section(
                     &Ok(sd * REFERENCE_WIDTH_PX / width),
                 );
                 o.insert("corners".into(), json!(per_branch[&ctx].len()));
-                match floor_per_branch
+                let floor = floor_per_branch
                     .get(&ctx)
                     .and_then(|v| markers::mean_std(v))
-                {
-                    Some((fm, _)) => put(
-                        &mut o,
-                        "reproj_mean_px_1408_gt_poses",
-                        &Ok(fm * REFERENCE_WIDTH_PX / width),
-                    ),
-                    None => put_missing(
-                        &mut o,
-                        "reproj_mean_px_1408_gt_poses",
-                        &format!("no {} ground truth to score", ctx.name()),
-                    ),
-                }
+                    .map(|(m, _)| m * REFERENCE_WIDTH_PX / width)
+                    .ok_or_else(|| format!("no {} ground truth to score", ctx.name()));
+                put(&mut o, FLOOR_KEY, &floor);
             }
             None => {
                 let why = format!("no {} marker was scored", ctx.name());
@@ -494,7 +490,7 @@ fn markers_section(
                     "reproj_std_px",
                     "reproj_mean_px_1408",
                     "reproj_std_px_1408",
-                    "reproj_mean_px_1408_gt_poses",
+                    FLOOR_KEY,
                 ] {
                     put_missing(&mut o, k, &why);
                 }

@@ -395,6 +395,12 @@ impl Config {
                     "slam.{name}.init_h_ambiguity_ratio = {h} must be in (0, 1]"
                 ));
             }
+            let k = b.keyframe_min_baseline_ratio;
+            if !(k.is_finite() && k >= 0.0) {
+                return Err(format!(
+                    "slam.{name}.keyframe_min_baseline_ratio = {k} must be ≥ 0"
+                ));
+            }
             let d = b.triangulation_min_parallax_deg;
             if !(d.is_finite() && (0.0..90.0).contains(&d)) {
                 return Err(format!(
@@ -457,6 +463,12 @@ mod tests {
         assert!(
             e.msg
                 .contains("slam.intra.triangulation_min_baseline_ratio"),
+            "{e}"
+        );
+        let e =
+            Config::parse("[slam.extra]\nkeyframe_min_baseline_ratio = -0.01\n", "x").unwrap_err();
+        assert!(
+            e.msg.contains("slam.extra.keyframe_min_baseline_ratio"),
             "{e}"
         );
         let e = Config::parse("[slam.intra]\ninit_h_ambiguity_ratio = 1.5\n", "x").unwrap_err();

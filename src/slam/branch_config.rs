@@ -88,6 +88,10 @@ pub struct BranchConfig {
     pub fuse_points: bool,
     /// Cull redundant keyframes (ORB-SLAM: 90 % of their points seen by three others).
     pub cull_keyframes: bool,
+    /// Least baseline between a new keyframe and its reference keyframe, as a fraction of
+    /// the reference's median depth, while tracking holds at least half the reference's
+    /// points; 0 = off (ORB-SLAM has none; the cabin: 0.01, see `for_context`).
+    pub keyframe_min_baseline_ratio: f64,
     /// Where local mapping runs: `sync` (in `track`), `deterministic` (background thread,
     /// applied `local_mapping_lag_frames` later; lock-step) or `when_ready` (background,
     /// applied when done; real time). See `mapping_thread`.
@@ -150,6 +154,7 @@ impl Default for BranchConfig {
             triangulation_min_parallax_deg: MAX_PARALLAX_COS.acos().to_degrees(),
             fuse_points: false,
             cull_keyframes: true,
+            keyframe_min_baseline_ratio: 0.0,
             local_mapping: LocalMappingMode::Sync,
             local_mapping_lag_frames: 1,
             reloc_keyframes: 20,
@@ -223,6 +228,21 @@ impl BranchConfig {
         /// keeps 0.7: with 0.75 the synthetic street of `slam::tests::synthetic` started at
         /// frame 1 on an ambiguous homography (ATE 1.7 % of path, rotation 1.8°).
         const INTRA_H_AMBIGUITY_RATIO: f64 = 0.75;
+        /// Cabin branch: a keyframe needs a baseline of 1 % of its reference keyframe's
+        /// median depth (the triangulation limit) unless tracking holds fewer than half the
+        /// reference's points. A head held still in front of the cabin otherwise makes a
+        /// keyframe every other frame by ORB-SLAM's rules (tracked points below 90 % of the
+        /// reference's), none of which can triangulate, each bundle-adjusted over a near-zero
+        /// baseline and culled; the pose zig-zagged ±0.2° frame to frame (480² urban, seed
+        /// 2: 116 map points, none added in 300 frames, rotation 0.89° RMS). Measured on 15
+        /// 480² drives (three presets × `synth --seed` 1–5), cabin marker error at 1408 px:
+        /// mean 2.86 → 1.61 px, worst 11.95 → 4.66 px, better on 11 of 15; rotation
+        /// (rotation-aligned) mean 0.38 → 0.25°, worst 1.87 → 0.85°; on the three 1408²
+        /// seed-1 drives 0.74 / 1.18 / 2.28 → 0.68 / 0.53 / 0.94 px, the garage's rotation
+        /// 0.74 → 0.09°. The world branch keeps ORB-SLAM's rule: on six 480² drives the
+        /// same setting was mixed (highway seed 1 ATE 9.1 → 5.4 %, seed 2's marker error
+        /// 97 → 407 px).
+        const INTRA_KEYFRAME_MIN_BASELINE_RATIO: f64 = 0.01;
         let base = BranchConfig {
             init_min_parallax_deg: INIT_PARALLAX_DEG,
             init_try_other_model: true,
@@ -231,6 +251,7 @@ impl BranchConfig {
         match context {
             Context::Intra => BranchConfig {
                 init_h_ambiguity_ratio: INTRA_H_AMBIGUITY_RATIO,
+                keyframe_min_baseline_ratio: INTRA_KEYFRAME_MIN_BASELINE_RATIO,
                 ..base
             },
             Context::Extra => BranchConfig {

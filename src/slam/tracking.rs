@@ -36,6 +36,10 @@ const RELOC_GRACE_FRAMES: u64 = 30;
 const KF_REF_MIN_OBS: usize = 2;
 /// Tracked inliers above which a keyframe may be inserted (ORB-SLAM: 15).
 const KF_MIN_INLIERS: usize = 15;
+/// Keyframe decision: below this fraction of the reference keyframe's tracked points the
+/// frame becomes a keyframe whatever its baseline (`keyframe_min_baseline_ratio`), so that
+/// tracking that is running out of points gets new ones.
+const KF_WEAK_TRACKING_RATIO: f64 = 0.5;
 
 /// Reused buffers for tracking (no per-frame allocation after warm-up).
 #[derive(Clone, Debug, Default)]
@@ -64,6 +68,8 @@ pub struct Scratch {
     pub matched: Vec<MpId>,
     /// Keyframes by time (CAN scale correction).
     pub kf_times: Vec<(i64, KfId)>,
+    /// Point depths (the reference keyframe's median depth at the keyframe decision).
+    pub depths: Vec<f64>,
     /// Points a finished mapping job created for its keyframe: (keypoint, point).
     pub new_kf_points: Vec<(u32, MpId)>,
     /// Best covisible keyframes of one local keyframe.
@@ -400,8 +406,9 @@ impl SlamBranch {
         }
     }
 
-    /// ORB-SLAM's monocular keyframe rules.
-    fn need_keyframe(&self) -> bool {
+    /// ORB-SLAM's monocular keyframe rules, then, with `keyframe_min_baseline_ratio`, a
+    /// baseline to the reference keyframe while tracking holds.
+    fn need_keyframe(&mut self) -> bool {
         let since = self.frame_index.saturating_sub(self.last_kf_frame);
         if self
             .last_reloc_frame
@@ -423,6 +430,24 @@ impl SlamBranch {
         let c1b = since >= self.cfg.keyframe_min_frames as u64;
         let c2 =
             (inliers as f64) < self.cfg.keyframe_ratio * n_ref as f64 && inliers > KF_MIN_INLIERS;
-        (c1a || c1b) && c2
+        if !((c1a || c1b) && c2) {
+            return false;
+        }
+        let min_ratio = self.cfg.keyframe_min_baseline_ratio;
+        if min_ratio <= 0.0 || (inliers as f64) < KF_WEAK_TRACKING_RATIO * n_ref as f64 {
+            return true;
+        }
+        // A keyframe too close to its reference keyframe to triangulate with it adds no
+        // structure, only a bundle adjustment over a near-zero baseline, whose result the
+        // frame then follows (a head still in front of the cabin: a keyframe every other
+        // frame, each culled, the pose zig-zagging ±0.2° frame to frame).
+        let Some(k) = self.ref_kf.and_then(|k| self.map.keyframes.get(&k)) else {
+            return true;
+        };
+        let Some(depth) = k.median_depth_with(&self.map, &mut self.scratch.depths) else {
+            return true;
+        };
+        let baseline = (self.cur.tcw.inverse().translation.vector - k.center()).norm();
+        baseline >= min_ratio * depth
     }
 }

@@ -480,3 +480,64 @@ fn tracking_cost_at_1000_features() {
         assert!(all.len() + kf_frames.len() >= 80, "{mode:?}");
     }
 }
+
+/// Keyframes a branch inserts while the camera, after initialising on the forward path,
+/// stops and turns in place (0.25° per frame for 60 frames, no translation), counted from
+/// the 20th frame of the turn (a keyframe early in the turn still has the path's baseline
+/// to its reference keyframe, inserted before the stop: with the baseline rule the last
+/// one comes 16 frames into the turn), and the RMS rotation error (relative to the first Ok frame) over
+/// the whole run.
+fn keyframes_while_turning_in_place(min_baseline_ratio: f64) -> (u64, f64) {
+    let cam = camera();
+    let sc = scene(2000, 7);
+    let mut rng = Rng::new(3);
+    let cfg = BranchConfig {
+        keyframe_min_baseline_ratio: min_baseline_ratio,
+        ..BranchConfig::default()
+    };
+    // The unwrap: a default config with a valid ratio is valid; a failure fails the test.
+    let mut b = SlamBranch::new("turn", Context::Intra, cam.clone(), cfg).unwrap();
+    let gray = opencv::core::Mat::default();
+    let (mut f, mut out) = (Features::default(), TrackOutput::default());
+    const MOVING: usize = 20;
+    let stop = gt_pose(MOVING);
+    let mut est = Vec::new();
+    let mut kf_at_stop = None;
+    for k in 0..MOVING + 60 {
+        let twc = if k <= MOVING {
+            gt_pose(k)
+        } else {
+            let yaw = ((k - MOVING) as f64 * 0.25).to_radians();
+            stop * UnitQuaternion::from_euler_angles(0.0, yaw, 0.0)
+        };
+        render(&sc, &cam, &twc, &mut rng, &mut f);
+        b.track(k as i64 * 33_333_333, &gray, &f, &mut out).unwrap();
+        if k == MOVING + 20 {
+            kf_at_stop = Some(b.stats().keyframes);
+        }
+        if out.state == TrackingState::Ok {
+            // The unwrap: an Ok frame has a pose.
+            est.push((out.pose.unwrap(), twc));
+        }
+    }
+    assert_eq!(out.state, TrackingState::Ok, "lost while turning");
+    let (_, rot, _) = errors(&est);
+    // The unwrap: set at frame MOVING + 20, inside the loop.
+    (b.stats().keyframes - kf_at_stop.unwrap(), rot)
+}
+
+#[test]
+fn a_camera_turning_in_place_adds_no_keyframes_without_baseline() {
+    let (kf_orb, rot_orb) = keyframes_while_turning_in_place(0.0);
+    let (kf_rule, rot_rule) = keyframes_while_turning_in_place(0.01);
+    eprintln!(
+        "turning in place: ORB-SLAM's rules {kf_orb} keyframes (rotation {rot_orb:.3}°), \
+         with the baseline rule {kf_rule} ({rot_rule:.3}°)"
+    );
+    assert!(
+        kf_orb >= 2,
+        "the turn should trigger ORB-SLAM's rules: {kf_orb}"
+    );
+    assert_eq!(kf_rule, 0, "keyframes without baseline");
+    assert!(rot_rule < 0.3, "rotation RMS {rot_rule}°");
+}

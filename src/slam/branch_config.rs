@@ -242,7 +242,7 @@ impl BranchConfig {
         /// 0.74 → 0.09°. The world branch keeps ORB-SLAM's rule: on six 480² drives the
         /// same setting was mixed (highway seed 1 ATE 9.1 → 5.4 %, seed 2's marker error
         /// 97 → 407 px).
-        const INTRA_KEYFRAME_MIN_BASELINE_RATIO: f64 = 0.01;
+        const INTRA_KEYFRAME_MIN_BASELINE_RATIO: f64 = MIN_BASELINE_RATIO;
         let base = BranchConfig {
             init_min_parallax_deg: INIT_PARALLAX_DEG,
             init_try_other_model: true,

@@ -485,8 +485,8 @@ fn tracking_cost_at_1000_features() {
 /// stops and turns in place (0.25° per frame for 60 frames, no translation), counted from
 /// the 20th frame of the turn (a keyframe early in the turn still has the path's baseline
 /// to its reference keyframe, inserted before the stop: with the baseline rule the last
-/// one comes 16 frames into the turn), and the RMS rotation error (relative to the first Ok frame) over
-/// the whole run.
+/// one comes 16 frames into the turn), and the RMS rotation error (relative to the first
+/// Ok frame) over the whole run.
 fn keyframes_while_turning_in_place(min_baseline_ratio: f64) -> (u64, f64) {
     let cam = camera();
     let sc = scene(2000, 7);
@@ -529,7 +529,10 @@ fn keyframes_while_turning_in_place(min_baseline_ratio: f64) -> (u64, f64) {
 #[test]
 fn a_camera_turning_in_place_adds_no_keyframes_without_baseline() {
     let (kf_orb, rot_orb) = keyframes_while_turning_in_place(0.0);
-    let (kf_rule, rot_rule) = keyframes_while_turning_in_place(0.01);
+    // The cabin's setting: the triangulation limit.
+    let (kf_rule, rot_rule) = keyframes_while_turning_in_place(
+        crate::slam::local_mapping::triangulation::MIN_BASELINE_RATIO,
+    );
     eprintln!(
         "turning in place: ORB-SLAM's rules {kf_orb} keyframes (rotation {rot_orb:.3}°), \
          with the baseline rule {kf_rule} ({rot_rule:.3}°)"

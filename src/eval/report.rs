@@ -48,6 +48,7 @@ pub fn branch_json(m: &BranchMetrics) -> Value {
     );
     put(&mut o, "rpe_1s_trans_rmse_m", &m.rpe_1s_trans_rmse_m);
     put(&mut o, "rpe_1s_rot_rmse_deg", &m.rpe_1s_rot_rmse_deg);
+    put(&mut o, "rpe_1f_rot_rmse_deg", &m.rpe_1f_rot_rmse_deg);
     o.insert("matched_poses".into(), Value::from(m.matched_poses));
     put(&mut o, "path_length_m", &m.path_length_m);
     o.insert("rpe_pairs".into(), Value::from(m.rpe_pairs));

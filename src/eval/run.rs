@@ -112,6 +112,7 @@ pub fn evaluate(seq: &Path, run: &Path, out: &Path, opts: &EvalOptions) -> anyho
             "ate_se3_rmse_m": "evo_ape tum GT EST --align",
             "rot_rmse_deg": "evo_ape tum GT EST --align --correct_scale -r angle_deg",
             "rpe_1s": "evo_rpe --align --correct_scale, consecutive pairs >= 1 s apart by time (<= 1.5 s)",
+            "rpe_1f_rot_rmse_deg": "evo_rpe --align --correct_scale --delta 1 --delta_unit f -r angle_deg",
             "t_max_diff_s": opts.t_max_diff_s,
             "marker_error": "supplementary Sec. 3; t_0 = first frame with detection and pose; corners of later frames",
         }),

@@ -180,6 +180,11 @@ pub struct BranchMetrics {
     pub rpe_1s_trans_rmse_m: Metric,
     /// RPE rotation RMSE (degrees) over `RPE_WINDOW_S` windows.
     pub rpe_1s_rot_rmse_deg: Metric,
+    /// RPE rotation RMSE (degrees) between consecutive matched poses (`evo_rpe --delta 1
+    /// --delta_unit f -r angle_deg`): the frame-to-frame rotation noise. A tracker can
+    /// wander tenths of a degree every frame while its drift over a second stays small;
+    /// a second branch used as a rotation reference must be quieter than this.
+    pub rpe_1f_rot_rmse_deg: Metric,
     /// Number of associated GT/estimate pose pairs.
     pub matched_poses: usize,
     /// Path length (m) of the associated GT.
@@ -208,6 +213,7 @@ impl BranchMetrics {
             rot_rmse_deg_rot_aligned: e(),
             rpe_1s_trans_rmse_m: e(),
             rpe_1s_rot_rmse_deg: e(),
+            rpe_1f_rot_rmse_deg: e(),
             matched_poses: 0,
             path_length_m: e(),
             rpe_pairs: 0,
@@ -368,6 +374,9 @@ pub fn branch_metrics(
                 m.rpe_1s_trans_rmse_m = Ok(rmse(&tr).unwrap_or(0.0));
                 m.rpe_1s_rot_rmse_deg = Ok(rmse(&rot).unwrap_or(0.0));
             }
+            let (_, rot) = rpe_errors(&g, &al, &frame_pairs(g.len(), 1));
+            m.rpe_1f_rot_rmse_deg =
+                rmse(&rot).ok_or_else(|| format!("fewer than 2 of {} poses", g.len()));
             m.aligned = gx
                 .iter()
                 .zip(&al)
@@ -384,6 +393,7 @@ pub fn branch_metrics(
                 &mut m.rot_rmse_deg,
                 &mut m.rpe_1s_trans_rmse_m,
                 &mut m.rpe_1s_rot_rmse_deg,
+                &mut m.rpe_1f_rot_rmse_deg,
             ] {
                 *k = Err(why.clone());
             }

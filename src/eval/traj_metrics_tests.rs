@@ -77,6 +77,8 @@ fn matches_evo_on_fr2_desk_tum() {
     assert_eq!(m.rpe_pairs, 76);
     assert!(rel(m.rpe_1s_trans_rmse_m.clone().unwrap(), 0.00766387653102732) < 1e-6);
     assert!(rel(m.rpe_1s_rot_rmse_deg.clone().unwrap(), 0.5069493074477258) < 1e-6);
+    // evo_rpe tum ... --align --correct_scale --delta 1 --delta_unit f -r angle_deg
+    assert!(rel(m.rpe_1f_rot_rmse_deg.clone().unwrap(), 0.28051922626732656) < 1e-6);
     // evo_rpe tum ... --align --correct_scale --delta 30 --delta_unit f [-r angle_deg]
     let f = branch_metrics(
         &est.stamps,
@@ -112,6 +114,8 @@ fn matches_evo_on_kitti_00() {
     // evo_rpe kitti ... --align --correct_scale --delta 10 --delta_unit f [-r angle_deg]
     assert!(rel(m.rpe_1s_trans_rmse_m.unwrap(), 0.18926635013619342) < 1e-6);
     assert!(rel(m.rpe_1s_rot_rmse_deg.unwrap(), 0.6234098838093698) < 1e-5);
+    // ... --delta 1 --delta_unit f -r angle_deg
+    assert!(rel(m.rpe_1f_rot_rmse_deg.unwrap(), 0.11497352125979235) < 1e-5);
 }
 
 /// A deterministic standard normal sampler (LCG + Box–Muller), so tests need no rand crate.
@@ -159,6 +163,7 @@ fn ground_truth_as_estimate_gives_zero() {
     assert!(m.ate_se3_rmse_m.unwrap() < 1e-9);
     assert!(m.rot_rmse_deg.unwrap() < 1e-6);
     assert!(m.rpe_1s_trans_rmse_m.unwrap() < 1e-9);
+    assert!(m.rpe_1f_rot_rmse_deg.unwrap() < 1e-6);
     assert!((m.sim3_scale.unwrap() - 1.0).abs() < 1e-9);
     assert_eq!(m.rpe_pairs, 9);
     assert_eq!(m.coverage, Ok(1.0));
@@ -233,6 +238,7 @@ fn missing_and_degenerate_inputs_are_reasons() {
     );
     assert_eq!(m.coverage, Ok(0.0));
     assert!(m.ate_sim3_rmse_m.unwrap_err().contains("no poses"));
+    assert!(m.rpe_1f_rot_rmse_deg.is_err());
     let mut shifted = gt.clone();
     shifted.stamps.iter_mut().for_each(|s| *s += 100.0);
     let m = branch_metrics(

@@ -67,8 +67,8 @@ def report(name, ref, est, deltas_f, delta_s):
 ref = file_interface.read_tum_trajectory_file(D + "evo_fr2_desk_groundtruth.txt")
 est = file_interface.read_tum_trajectory_file(D + "evo_fr2_desk_ORB.txt")
 ref, est = sync.associate_trajectories(ref, est, max_diff=0.01)
-report("fr2_desk (tum, t_max_diff 0.01)", ref, est, [30], 1.0)
+report("fr2_desk (tum, t_max_diff 0.01)", ref, est, [1, 30], 1.0)
 
 ref = file_interface.read_kitti_poses_file(D + "evo_KITTI_00_gt.txt")
 est = file_interface.read_kitti_poses_file(D + "evo_KITTI_00_ORB.txt")
-report("KITTI 00 (kitti)", ref, est, [10], None)
+report("KITTI 00 (kitti)", ref, est, [1, 10], None)

@@ -1,6 +1,7 @@
 """Reference numbers for tests in src/eval (computed with evo 1.38.1 from PyPI).
 
-Run: .venv/bin/python src/eval/testdata/evo_reference.py
+Run: .venv/bin/pip install evo==1.38.1   (scripts/setup does not: the tests need only the numbers)
+     .venv/bin/python src/eval/testdata/evo_reference.py
 The same numbers come from the evo CLI, e.g.
   evo_ape tum gt.txt est.txt --align --correct_scale            (ate_sim3_rmse_m)
   evo_ape tum gt.txt est.txt --align                            (ate_se3_rmse_m)

@@ -401,6 +401,12 @@ impl Config {
                     "slam.{name}.keyframe_min_baseline_ratio = {k} must be ≥ 0"
                 ));
             }
+            let m = b.init_max_heading_deg;
+            if !(m.is_finite() && (0.0..=90.0).contains(&m)) {
+                return Err(format!(
+                    "slam.{name}.init_max_heading_deg = {m} must be in [0, 90] (0 = off)"
+                ));
+            }
             let d = b.triangulation_min_parallax_deg;
             if !(d.is_finite() && (0.0..90.0).contains(&d)) {
                 return Err(format!(
@@ -473,6 +479,11 @@ mod tests {
         );
         let e = Config::parse("[slam.intra]\ninit_h_ambiguity_ratio = 1.5\n", "x").unwrap_err();
         assert!(e.msg.contains("slam.intra.init_h_ambiguity_ratio"), "{e}");
+        let e = Config::parse("[slam.extra]\ninit_max_heading_deg = 120.0\n", "x").unwrap_err();
+        assert!(e.msg.contains("slam.extra.init_max_heading_deg"), "{e}");
+        let ok = Config::parse("[slam.intra]\ninit_max_heading_deg = 30.0\n", "x").unwrap();
+        assert_eq!(ok.slam.intra.init_max_heading_deg, 30.0);
+        assert_eq!(ok.slam.extra.init_max_heading_deg, 45.0);
         let e = Config::parse("[runtime]\nmode = \"fast\"\n", "x.toml").unwrap_err();
         assert!(e.to_string().contains("x.toml:2"), "{e}");
     }

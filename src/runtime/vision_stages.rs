@@ -433,6 +433,11 @@ impl SlamStage {
             );
             bc.local_mapping = crate::slam::LocalMappingMode::Deterministic;
         }
+        // Whole-frame mode is the plain monocular baseline: no heading check (ORB-SLAM has
+        // none, and the unsplit frame mostly follows the cabin, which moves with the head).
+        if cfg.slam.whole_frame {
+            bc.init_max_heading_deg = 0.0;
+        }
         let branch = crate::slam::branch::SlamBranch::new(ctx.name(), ctx, camera.clone(), bc)?;
         Ok(SlamStage {
             branch,

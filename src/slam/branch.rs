@@ -6,7 +6,7 @@
 //! `new_map_after_s` lost, a new map (map id + 1, NotInitialised).
 
 use super::frame::{Frame, ScalePyramid};
-use super::initializer::{initialize, refine, InitConfig};
+use super::initializer::{initialize, motion_heading_deg, refine, InitConfig};
 use super::local_mapping::{LocalMapper, LocalMappingConfig, TriangulationLimits};
 use super::map::{KfId, Map};
 use super::mapping_thread::MappingThread;
@@ -289,6 +289,19 @@ impl SlamBranch {
             tracing::debug!("{}: init: {npts} points after BA", self.name);
             return Ok(false);
         }
+        let heading = motion_heading_deg(&res.t21);
+        if self.cfg.init_max_heading_deg > 0.0 && heading > self.cfg.init_max_heading_deg {
+            tracing::debug!(
+                "{}: init rejected: motion {heading:.1}° off the optical axis (most {}°)",
+                self.name,
+                self.cfg.init_max_heading_deg
+            );
+            return Ok(false);
+        }
+        tracing::debug!(
+            "{}: init: {npts} points, motion {heading:.1}° off the optical axis",
+            self.name
+        );
         // Scale: median depth 1, or the CAN distance between the two frames.
         let mut depths: Vec<f64> = res.points.iter().flatten().map(|p| p.z).collect();
         depths.sort_by(f64::total_cmp);

@@ -53,6 +53,11 @@ pub struct BranchConfig {
     /// the best one's good points makes it ambiguous (ORB-SLAM `ReconstructH`: 0.75; by
     /// default 0.7, as for the essential matrix; the cabin: 0.75, see `for_context`).
     pub init_h_ambiguity_ratio: f64,
+    /// Initialisation: the camera's direction of motion between the two frames may be at most
+    /// this far (degrees) from its optical axis, forward or backward; a reconstruction beyond
+    /// it is rejected and the next frame tried. 0 = off (ORB-SLAM has none; the world: 45°,
+    /// see `for_context`; off in whole-frame mode, the plain monocular baseline).
+    pub init_max_heading_deg: f64,
     /// Pose inliers needed to stay Ok (ORB-SLAM: 30; the world branch: 20, see `for_context`).
     pub min_inliers: usize,
     /// Pose inliers needed just after relocalisation (ORB-SLAM: 50).
@@ -142,6 +147,7 @@ impl Default for BranchConfig {
             init_min_points: 50,
             init_try_other_model: false,
             init_h_ambiguity_ratio: 0.7,
+            init_max_heading_deg: 0.0,
             min_inliers: 30,
             min_inliers_after_reloc: 50,
             keyframe_min_frames: 2,
@@ -215,6 +221,20 @@ impl BranchConfig {
         /// and give the same trajectories. 1.0° also started the 480² drives one frame later
         /// and lost the 480² highway's map once with CAN (26 % ATE).
         const EXTRA_INIT_PARALLAX_DEG: f64 = 0.75;
+        /// World branch: the largest angle between the initial motion and the optical axis.
+        /// A car drives along its axis and its driver looks where it goes: on the 15 synthetic
+        /// 480² drives the true direction of motion stays within 24° of the camera's axis. The
+        /// world branch's two-view reconstruction on far scenery in the windows can instead
+        /// trade a yaw for a sideways translation (the bas-relief ambiguity): five of its 17
+        /// initialisations on those drives moved the camera 63–87° off its axis (the true
+        /// motion 4–21° off), with one clear decomposition and enough parallax, and the map
+        /// carried the error (ATE 2.4–10.8 % with `can_speed`, rotation 1.3–7.9°); the
+        /// twelve others were 7–26° off. With the check, the 15 drives' world ATE (can) is
+        /// 1.60 % mean instead of 2.30 %, ≤ 0.5 % on 10 instead of 8 (seed 2 highway 4.55 →
+        /// 0.42 %, seed 3 urban 4.41 → 0.34 %, seed 5 highway 4.68 → 0.66 %; seed 4 highway
+        /// 2.41 → 4.80 %: a good start, then a drift at frames 180–240). A driver who looks
+        /// aside at the moment only delays the initialisation until they look ahead again.
+        const EXTRA_INIT_MAX_HEADING_DEG: f64 = 45.0;
         /// Cabin branch: the homography's ambiguity ratio, ORB-SLAM's `ReconstructH` 0.75
         /// (the world keeps 0.7). With 0.7 the 1408² highway's cabin map started only at
         /// frame 17 (goal ≤ 15; coverage 0.947): from frame ~8 the homography had the
@@ -259,6 +279,7 @@ impl BranchConfig {
                 min_inliers: EXTRA_MIN_INLIERS,
                 init_try_other_model: EXTRA_TRY_OTHER_MODEL,
                 init_min_parallax_deg: EXTRA_INIT_PARALLAX_DEG,
+                init_max_heading_deg: EXTRA_INIT_MAX_HEADING_DEG,
                 ..base
             },
         }

@@ -454,6 +454,19 @@ pub fn normalised(camera: &Camera, px: &Point2<f64>) -> Option<Point2<f64>> {
     (b.z >= MIN_BEARING_Z).then(|| Point2::new(b.x / b.z, b.y / b.z))
 }
 
+/// Angle (degrees, 0–90) between the camera's motion from the first to the second frame of
+/// a two-view pose `t21` (`x₂ = R x₁ + t`) and the first camera's optical axis, forward or
+/// backward: the second centre is `C₂ = −Rᵀ t` in the first camera's frame. 90 when the two
+/// centres coincide (no direction).
+pub fn motion_heading_deg(t21: &Isometry3<f64>) -> f64 {
+    let c2 = -(t21.rotation.inverse() * t21.translation.vector);
+    let n = c2.norm();
+    if !(n.is_finite() && n > 0.0) {
+        return 90.0;
+    }
+    (c2.z.abs() / n).clamp(0.0, 1.0).acos().to_degrees()
+}
+
 /// Initial bundle adjustment of a two-view reconstruction (reference fixed), then the
 /// translation is renormalised to unit length and points with χ² > 5.991 are dropped.
 pub fn refine(
@@ -512,5 +525,36 @@ pub fn refine(
         if point_of[k] != usize::MAX {
             *p = (!bad[point_of[k]]).then(|| prob.points[point_of[k]] / tn);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::motion_heading_deg;
+    use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+
+    /// `x₂ = R x₁ + t` with the second camera at `c` (first camera's frame) turned by `r`.
+    fn pose(c: Vector3<f64>, r: UnitQuaternion<f64>) -> Isometry3<f64> {
+        Isometry3::from_parts(Translation3::from(-(r * c)), r)
+    }
+
+    #[test]
+    fn heading_is_the_angle_of_the_motion_to_the_optical_axis() {
+        let yaw = UnitQuaternion::from_axis_angle(&Vector3::y_axis(), 0.3);
+        // Forward, whatever the camera's turn between the frames.
+        let fwd = motion_heading_deg(&pose(Vector3::new(0.0, 0.0, 2.0), yaw));
+        assert!(fwd.abs() < 1e-9, "{fwd}");
+        // Backward (reversing) counts as along the axis.
+        let back = motion_heading_deg(&pose(Vector3::new(0.0, 0.0, -1.0), yaw));
+        assert!(back.abs() < 1e-9, "{back}");
+        // 60° to the side, in the first camera's frame.
+        let side = motion_heading_deg(&pose(
+            Vector3::new(60f64.to_radians().sin(), 0.0, 60f64.to_radians().cos()),
+            yaw,
+        ));
+        assert!((side - 60.0).abs() < 1e-9, "{side}");
+        // No motion: no direction, reported as the largest angle.
+        let none = motion_heading_deg(&Isometry3::identity());
+        assert_eq!(none, 90.0);
     }
 }

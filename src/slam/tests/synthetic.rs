@@ -544,3 +544,53 @@ fn a_camera_turning_in_place_adds_no_keyframes_without_baseline() {
     assert_eq!(kf_rule, 0, "keyframes without baseline");
     assert!(rot_rule < 0.3, "rotation RMS {rot_rule}°");
 }
+
+/// Frame at which a branch with `init_max_heading_deg = max_heading` first reports Ok over
+/// 40 frames of the corridor, the camera moving `sideways` (along its x axis, 2 m/s) or
+/// forward (`gt_pose`).
+fn first_ok_frame(max_heading: f64, sideways: bool) -> Option<usize> {
+    let cam = camera();
+    let sc = scene(2000, 7);
+    let mut rng = Rng::new(5);
+    let cfg = BranchConfig {
+        init_max_heading_deg: max_heading,
+        ..BranchConfig::default()
+    };
+    // The unwrap: a default config with a heading in [0, 90] is valid; a failure fails the
+    // test.
+    let mut b = SlamBranch::new("heading", Context::Extra, cam.clone(), cfg).unwrap();
+    let gray = opencv::core::Mat::default();
+    let (mut f, mut out) = (Features::default(), TrackOutput::default());
+    for k in 0..40 {
+        let twc = if sideways {
+            Isometry3::from_parts(
+                Translation3::new(2.0 * k as f64 / 30.0, 0.0, 0.0),
+                UnitQuaternion::identity(),
+            )
+        } else {
+            gt_pose(k)
+        };
+        render(&sc, &cam, &twc, &mut rng, &mut f);
+        b.track(k as i64 * 33_333_333, &gray, &f, &mut out).unwrap();
+        if out.state == TrackingState::Ok {
+            return Some(k);
+        }
+    }
+    None
+}
+
+#[test]
+fn initialisation_heading_check_rejects_sideways_motion_only() {
+    // Without the check, sideways motion initialises (a well-posed two-view problem).
+    let free = first_ok_frame(0.0, true);
+    assert!(free.is_some_and(|k| k < 15), "sideways, no check: {free:?}");
+    // With it, the same motion never does: 90° off the optical axis.
+    assert_eq!(first_ok_frame(45.0, true), None);
+    // Forward motion (the weave and yaw keep it within 20° of the axis) initialises as
+    // without the check.
+    let fwd = first_ok_frame(45.0, false);
+    assert!(
+        fwd.is_some() && fwd == first_ok_frame(0.0, false),
+        "forward: {fwd:?}"
+    );
+}

@@ -215,5 +215,6 @@ pub fn tracking_name(t: TrackingState) -> &'static str {
         TrackingState::NotInitialised => "not_initialised",
         TrackingState::Ok => "ok",
         TrackingState::Lost => "lost",
+        TrackingState::RotationOnly => "rotation_only",
     }
 }

@@ -5,7 +5,7 @@ use super::draw::Painter;
 use super::{OverlayFrame, OverlayRecord, RenderConfig, MIN_VISIBLE_SHARE};
 use crate::geometry::{Camera, Pose};
 use crate::recommend::{OverlaySwitch, Plan, PlannedOverlay, SafetyConfig};
-use crate::slam::{TrackOutput, TrackingState};
+use crate::slam::TrackOutput;
 use crate::vehicle::VehicleState;
 use crate::Context;
 use nalgebra::{Point2, Point3, Vector2};
@@ -132,11 +132,7 @@ impl Renderer {
         let step_out = |ov: &PlannedOverlay, n: u32| ov.alpha / n as f64;
         for a in self.active.iter_mut() {
             let tr = &tracks[a.ov.context.index()];
-            let pose = if tr.state == TrackingState::Ok {
-                tr.pose
-            } else {
-                None
-            };
+            let pose = if tr.state.has_pose() { tr.pose } else { None };
             if a.anchor.is_none() && !a.retiring {
                 if let Some(pose) = pose {
                     anchor_now(a, camera, &pose, tr, &self.cfg);

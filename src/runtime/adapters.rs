@@ -67,11 +67,12 @@ impl Stage for TrajectoryStage {
                 TrackingState::Ok => c.ok += 1,
                 TrackingState::Lost => c.lost += 1,
                 TrackingState::NotInitialised => c.not_initialised += 1,
+                TrackingState::RotationOnly => c.rotation_only += 1,
             }
             if tr.self_check_failed {
                 c.self_check_failed += 1;
             }
-            if tr.state == TrackingState::Ok {
+            if tr.state.has_pose() {
                 if self.last_map[i] != Some(tr.map_id) {
                     c.maps += 1;
                     self.last_map[i] = Some(tr.map_id);

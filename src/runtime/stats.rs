@@ -169,6 +169,8 @@ pub struct BranchCounts {
     pub lost: u64,
     /// Frames before initialisation.
     pub not_initialised: u64,
+    /// Frames before initialisation with a rotation-only pose (`TrackingState::RotationOnly`).
+    pub rotation_only: u64,
     /// Maps started (1 for a drive tracked without a reset).
     pub maps: u64,
     /// Frames on which the branch's self-check failed.

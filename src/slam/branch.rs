@@ -64,6 +64,24 @@ pub struct SlamBranch {
     pub(super) last_can_check: u64,
     /// Every tracked frame anchored on its reference keyframe, for the final-map trajectory.
     pub(super) final_traj: super::final_trajectory::FinalTrajectory,
+    /// `rotation_only_before_init`: the rotation chain before the map exists.
+    pub(super) chain: Option<RotationChain>,
+    /// Whether the current frame got a rotation-only pose (in `cur.tcw`).
+    pub(super) rot_only_frame: bool,
+    /// Buffers of the rotation-only estimate.
+    pub(super) rot_scratch: super::rotation_only::RotationScratch,
+}
+
+/// Rotation-only tracking before initialisation (`rotation_only_before_init`): the frame of
+/// the chain is the camera of its first frame (its origin); the map that initialises from
+/// it is expressed in that frame, so the rotation-only poses and the map's agree.
+#[derive(Clone, Debug, Default)]
+pub struct RotationChain {
+    /// World→camera rotation of the current initialisation reference in the chain's frame.
+    pub(super) ref_rot: nalgebra::UnitQuaternion<f64>,
+    /// Rotation-only poses reported so far (time, world→camera), for the final-map
+    /// trajectory once the map exists.
+    pub(super) poses: Vec<(i64, Isometry3<f64>)>,
 }
 
 impl SlamBranch {
@@ -139,6 +157,9 @@ impl SlamBranch {
             marker_fit: None,
             last_can_check: 0,
             final_traj: Default::default(),
+            chain: None,
+            rot_only_frame: false,
+            rot_scratch: Default::default(),
             cfg,
         }
         .with_local_mapping_thread()
@@ -208,6 +229,7 @@ impl SlamBranch {
         self.mapper.reset();
         self.state = TrackingState::NotInitialised;
         self.init_ref = None;
+        self.chain = None;
         self.velocity = None;
         self.ref_kf = None;
         self.lost_since_ns = None;
@@ -225,10 +247,11 @@ impl SlamBranch {
     pub(super) fn try_initialise(&mut self) -> anyhow::Result<bool> {
         if self.cur.len() < self.cfg.init_min_features {
             self.init_ref = None;
+            self.break_chain();
             return Ok(false);
         }
         let Some(reference) = self.init_ref.as_ref() else {
-            self.set_init_reference();
+            self.set_init_reference(None);
             return Ok(false);
         };
         let radius = self.cfg.init_search_frac * self.camera.width.max(self.camera.height) as f64;
@@ -240,15 +263,6 @@ impl SlamBranch {
             &mut self.init_matches,
             &mut self.scratch.idx,
         );
-        if n < self.cfg.init_min_matches {
-            tracing::debug!(
-                "{}: init: {n} matches < {}, new reference",
-                self.name,
-                self.cfg.init_min_matches
-            );
-            self.set_init_reference();
-            return Ok(false);
-        }
         let mut pairs: Vec<(u32, u32)> = Vec::with_capacity(n);
         for (i, m) in self.init_matches.iter().enumerate() {
             if let Some(j) = m {
@@ -257,6 +271,19 @@ impl SlamBranch {
                 pairs.push((i as u32, *j));
             }
         }
+        let rot = self.track_rotation(&pairs);
+        if n < self.cfg.init_min_matches {
+            tracing::debug!(
+                "{}: init: {n} matches < {}, new reference",
+                self.name,
+                self.cfg.init_min_matches
+            );
+            self.set_init_reference(rot);
+            return Ok(false);
+        }
+        let Some(reference) = self.init_ref.as_ref() else {
+            return Ok(false);
+        };
         let icfg = InitConfig {
             min_parallax_deg: self.cfg.init_min_parallax_deg,
             min_triangulated: self.cfg.init_min_points,
@@ -321,25 +348,45 @@ impl SlamBranch {
                 }
             }
         }
-        // Build the map: reference keyframe at the origin, current at t21.
+        // Build the map: reference keyframe at the origin (or where the rotation chain has
+        // it: turned, at the chain's origin), current at t21 from it.
+        let chain = self.chain.take();
+        let origin = chain.as_ref().map_or_else(Isometry3::identity, |c| {
+            Isometry3::from_parts(nalgebra::Translation3::identity(), c.ref_rot)
+        });
         let mut ref_frame = self.init_ref.take().unwrap_or_default();
-        ref_frame.tcw = Isometry3::identity();
+        ref_frame.tcw = origin;
         ref_frame.points.iter_mut().for_each(|p| *p = None);
         let mut t21 = res.t21;
         t21.translation.vector *= scale;
-        self.cur.tcw = t21;
+        self.cur.tcw = t21 * origin;
+        self.rot_only_frame = false;
         self.cur.points.iter_mut().for_each(|p| *p = None);
         self.cur.outlier.iter_mut().for_each(|o| *o = false);
         let kf0 = self.map.add_keyframe(&ref_frame);
         let kf1 = self.map.add_keyframe(&self.cur);
         // The initial reference frame is the map's first keyframe: its pose is computed (the
         // origin, refined by every BA that follows), so the final-map trajectory has it too.
+        // The rotation-only poses of the chain join the final-map trajectory on the first
+        // keyframe, in time order around it (the current frame is a keyframe, not one).
+        let chain_poses = chain.as_ref().map_or(&[][..], |c| &c.poses[..]);
+        for (t, p) in chain_poses.iter().filter(|(t, _)| *t < ref_frame.t_ns) {
+            self.final_traj.record(*t, &self.map, p, Some(kf0));
+        }
         self.final_traj
             .record(ref_frame.t_ns, &self.map, &ref_frame.tcw, Some(kf0));
+        for (t, p) in chain_poses
+            .iter()
+            .filter(|(t, _)| *t > ref_frame.t_ns && *t < self.cur.t_ns)
+        {
+            self.final_traj.record(*t, &self.map, p, Some(kf0));
+        }
+        let to_world = origin.inverse();
         for (k, p) in res.points.iter().enumerate() {
             let Some(p) = p else { continue };
             let (i, j) = pairs[k];
-            if let Some(mp) = self.map.add_point(p * scale, kf0, i) {
+            let pos = to_world.transform_vector(&(p * scale));
+            if let Some(mp) = self.map.add_point(pos, kf0, i) {
                 self.map.add_observation(mp, kf1, j);
                 self.cur.points[j as usize] = Some(mp);
                 self.mapper.add_recent(mp);
@@ -362,20 +409,73 @@ impl SlamBranch {
         Ok(true)
     }
 
-    fn set_init_reference(&mut self) {
+    /// Makes the current frame the initialisation reference. With rotation-only tracking,
+    /// `rot` is its rotation in the chain (the chain goes on); without one, a new chain
+    /// starts at this frame.
+    fn set_init_reference(&mut self, rot: Option<nalgebra::UnitQuaternion<f64>>) {
         let mut f = self.init_ref.take().unwrap_or_default();
         f.clone_from(&self.cur);
         self.init_prev.clear();
         self.init_prev
             .extend(f.keypoints.iter().map(|k| Point2::new(k.x, k.y)));
         self.init_ref = Some(f);
+        if !self.cfg.rotation_only_before_init {
+            return;
+        }
+        match (rot, self.chain.as_mut()) {
+            (Some(r), Some(c)) => c.ref_rot = r,
+            _ => {
+                self.break_chain();
+                // The chain's origin: its pose is the identity by definition.
+                self.cur.tcw = Isometry3::identity();
+                self.chain = Some(RotationChain {
+                    ref_rot: nalgebra::UnitQuaternion::identity(),
+                    poses: vec![(self.cur.t_ns, self.cur.tcw)],
+                });
+                self.rot_only_frame = true;
+            }
+        }
     }
 
-    fn fill_output(&mut self, out: &mut TrackOutput) {
-        out.state = self.state;
+    /// Ends the rotation chain. When it reported poses, the next chain (and the map that
+    /// grows from it) is in another frame: it gets a new map id, as a new map would.
+    fn break_chain(&mut self) {
+        if self.chain.take().is_some_and(|c| !c.poses.is_empty()) {
+            let id = self.map.id + 1;
+            self.map.reset(id);
+            self.stats.new_maps += 1;
+        }
+    }
+
+    /// With a rotation chain: the current frame's rotation from the reference's matches
+    /// (`rotation_only`), set as its pose (centre at the chain's origin) and kept in the
+    /// chain. Returns the rotation (world→camera), `None` when it could not be estimated.
+    fn track_rotation(&mut self, pairs: &[(u32, u32)]) -> Option<nalgebra::UnitQuaternion<f64>> {
+        let chain = self.chain.as_mut()?;
+        let reference = self.init_ref.as_ref()?;
+        let est = super::rotation_only::estimate_rotation(
+            &self.camera,
+            &self.pyramid,
+            &reference.keypoints,
+            &self.cur.keypoints,
+            pairs,
+            &mut self.rot_scratch,
+        )?;
+        let rot = est.r21 * chain.ref_rot;
+        self.cur.tcw = Isometry3::from_parts(nalgebra::Translation3::identity(), rot);
+        chain.poses.push((self.cur.t_ns, self.cur.tcw));
+        self.rot_only_frame = true;
+        Some(rot)
+    }
+
+    fn fill_output(&mut self, out: &mut TrackOutput, state: TrackingState) {
+        out.state = state;
         out.map_id = self.map.id;
         out.tracked.clear();
         out.pose = None;
+        if state == TrackingState::RotationOnly {
+            out.pose = Some(self.cur.tcw.inverse());
+        }
         if self.state == TrackingState::Ok {
             let twc = self.cur.tcw.inverse();
             out.pose = Some(twc);
@@ -428,8 +528,9 @@ impl Tracker for SlamBranch {
         self.apply_marker_scale();
         self.correct_can_scale();
         self.cur.load(t_ns, features, &self.camera);
+        self.rot_only_frame = false;
         match self.state {
-            TrackingState::NotInitialised => {
+            TrackingState::NotInitialised | TrackingState::RotationOnly => {
                 if self.try_initialise()? {
                     self.state = TrackingState::Ok;
                 }
@@ -471,12 +572,19 @@ impl Tracker for SlamBranch {
                 }
             }
         }
-        match self.state {
+        // Before the map exists, a frame with a rotation-only pose reports it as such.
+        let reported = if self.state == TrackingState::NotInitialised && self.rot_only_frame {
+            TrackingState::RotationOnly
+        } else {
+            self.state
+        };
+        match reported {
             TrackingState::Ok => self.stats.ok += 1,
             TrackingState::Lost => self.stats.lost += 1,
             TrackingState::NotInitialised => self.stats.not_initialised += 1,
+            TrackingState::RotationOnly => self.stats.rotation_only += 1,
         }
-        self.fill_output(out);
+        self.fill_output(out, reported);
         if self.state == TrackingState::Ok {
             self.final_traj
                 .record(t_ns, &self.map, &self.cur.tcw, self.ref_kf);

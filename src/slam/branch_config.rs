@@ -58,6 +58,11 @@ pub struct BranchConfig {
     /// it is rejected and the next frame tried. 0 = off (ORB-SLAM has none; the world: 45°,
     /// see `for_context`; off in whole-frame mode, the plain monocular baseline).
     pub init_max_heading_deg: f64,
+    /// Before the map exists, track the camera's rotation from the initialisation's
+    /// reference frame and report it (state `RotationOnly`, centre held at the reference's;
+    /// `rotation_only`). Off by default (ORB-SLAM has none); on for the cabin (see
+    /// `for_context`).
+    pub rotation_only_before_init: bool,
     /// Pose inliers needed to stay Ok (ORB-SLAM: 30; the world branch: 20, see `for_context`).
     pub min_inliers: usize,
     /// Pose inliers needed just after relocalisation (ORB-SLAM: 50).
@@ -148,6 +153,7 @@ impl Default for BranchConfig {
             init_try_other_model: false,
             init_h_ambiguity_ratio: 0.7,
             init_max_heading_deg: 0.0,
+            rotation_only_before_init: false,
             min_inliers: 30,
             min_inliers_after_reloc: 50,
             keyframe_min_frames: 2,
@@ -263,6 +269,18 @@ impl BranchConfig {
         /// same setting was mixed (highway seed 1 ATE 9.1 → 5.4 %, seed 2's marker error
         /// 97 → 407 px).
         const INTRA_KEYFRAME_MIN_BASELINE_RATIO: f64 = MIN_BASELINE_RATIO;
+        /// Cabin branch: rotation-only poses before the map. A head turning about its neck
+        /// gives the two-view initialisation no parallax for up to 23 frames (4 of the 15
+        /// 480² drives initialised after frame 15; coverage 0.927–0.987, 4 below 0.95), but
+        /// its rotation is measurable from the first frame. With rotation-only tracking
+        /// (`slam::rotation_only`) the 15 drives have a cabin pose on 0.970–1.000 of their
+        /// frames (0–9 frames without one; the 6-DoF map still starts at frames 5–23), the
+        /// rotation-only poses 0.03–0.17° mean (0.33° worst) from the ground truth; the
+        /// cabin's rotation error after alignment is unchanged (mean 0.25°), its marker
+        /// error 1.61 → 1.55 px mean, and the world branch identical. The world keeps ORB-SLAM's
+        /// behaviour (not measured with the option): a car's first motion is a translation,
+        /// which the rotation-only model rejects by its reprojection check.
+        const INTRA_ROTATION_ONLY_BEFORE_INIT: bool = true;
         let base = BranchConfig {
             init_min_parallax_deg: INIT_PARALLAX_DEG,
             init_try_other_model: true,
@@ -270,6 +288,7 @@ impl BranchConfig {
         };
         match context {
             Context::Intra => BranchConfig {
+                rotation_only_before_init: INTRA_ROTATION_ONLY_BEFORE_INIT,
                 init_h_ambiguity_ratio: INTRA_H_AMBIGUITY_RATIO,
                 keyframe_min_baseline_ratio: INTRA_KEYFRAME_MIN_BASELINE_RATIO,
                 ..base
@@ -293,8 +312,10 @@ pub struct BranchStats {
     pub ok: u64,
     /// Frames lost.
     pub lost: u64,
-    /// Frames before initialisation.
+    /// Frames before initialisation without a pose.
     pub not_initialised: u64,
+    /// Frames before initialisation with a rotation-only pose.
+    pub rotation_only: u64,
     /// Frames skipped (time not increasing).
     pub skipped: u64,
     /// Successful relocalisations.

@@ -16,6 +16,7 @@ pub mod marker_scale;
 pub mod matcher;
 pub mod optimizer;
 pub mod relocalization;
+pub mod rotation_only;
 pub mod self_check;
 pub mod tracking;
 
@@ -38,6 +39,16 @@ pub enum TrackingState {
     Ok,
     /// Lost; relocalising.
     Lost,
+    /// No map yet, but the camera's rotation is tracked from the initialisation's reference
+    /// frame, its centre held at the reference's ([`rotation_only`]; the cabin branch).
+    RotationOnly,
+}
+
+impl TrackingState {
+    /// Whether a frame in this state has a pose (Ok: 6-DoF; RotationOnly: 3-DoF).
+    pub fn has_pose(self) -> bool {
+        matches!(self, TrackingState::Ok | TrackingState::RotationOnly)
+    }
 }
 
 /// A map point seen in the current frame: where it is in the image and in the branch frame.

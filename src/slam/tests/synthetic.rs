@@ -594,3 +594,121 @@ fn initialisation_heading_check_rejects_sideways_motion_only() {
         "forward: {fwd:?}"
     );
 }
+
+/// A cabin: points 0.6–2 m in front of the camera, spread over the view.
+fn cabin_scene(n: usize, seed: u64) -> Scene {
+    let mut r = Rng::new(seed);
+    let mut sc = Scene {
+        points: Vec::new(),
+        descs: Vec::new(),
+        octaves: Vec::new(),
+    };
+    for _ in 0..n {
+        let z = r.range(0.6, 2.0);
+        sc.points.push(Vector3::new(
+            r.range(-1.2, 1.2) * z,
+            r.range(-0.9, 0.9) * z,
+            z,
+        ));
+        let mut d = [0u8; 32];
+        for b in d.iter_mut() {
+            *b = r.u64() as u8;
+        }
+        sc.descs.push(d);
+        sc.octaves.push((r.u64() % 4) as u8);
+    }
+    sc
+}
+
+/// A head in the cabin: for 30 frames turning about its centre (no parallax to initialise
+/// on) by 1.5°/frame about the vertical and 0.1°/frame about the horizontal axis, far
+/// enough (45°) that the initialisation's reference frame is replaced on the way; then
+/// translating 4 mm/frame while turning 0.2°/frame.
+fn head_pose(k: usize) -> Isometry3<f64> {
+    let slow = k.min(30) as f64;
+    let fast = k.saturating_sub(30) as f64;
+    let t = Vector3::new(0.004 * fast, 0.001 * fast, 0.0);
+    let rot = UnitQuaternion::from_euler_angles(
+        (0.1 * k as f64).to_radians(),
+        (1.5 * slow + 0.2 * fast).to_radians(),
+        0.0,
+    );
+    Isometry3::from_parts(Translation3::from(t), rot)
+}
+
+/// States, poses and the ground truth of a branch on the head motion (60 frames).
+fn run_head(rotation_only: bool) -> Vec<(TrackingState, Option<Isometry3<f64>>, Isometry3<f64>)> {
+    let cam = camera();
+    let sc = cabin_scene(700, 11);
+    let mut rng = Rng::new(13);
+    // ORB-SLAM's initial parallax: the cabin's 0.5° can take noise under a pure rotation
+    // for parallax (an essential matrix initialised frame 4 of this motion).
+    let cfg = BranchConfig {
+        rotation_only_before_init: rotation_only,
+        init_min_parallax_deg: 1.0,
+        ..BranchConfig::for_context(Context::Intra)
+    };
+    // The unwrap: the cabin's defaults are valid; a failure fails the test.
+    let mut b = SlamBranch::new("cabin", Context::Intra, cam.clone(), cfg).unwrap();
+    let gray = opencv::core::Mat::default();
+    let (mut f, mut out) = (Features::default(), TrackOutput::default());
+    let mut v = Vec::new();
+    for k in 0..60 {
+        render(&sc, &cam, &head_pose(k), &mut rng, &mut f);
+        b.track(k as i64 * 33_333_333, &gray, &f, &mut out).unwrap();
+        v.push((out.state, out.pose, head_pose(k)));
+    }
+    v
+}
+
+#[test]
+fn rotation_only_poses_before_the_map_share_its_frame() {
+    let with = run_head(true);
+    let without = run_head(false);
+    // Without it, nothing before the map; the map needs the parallax of the fast part.
+    let first_ok = without.iter().position(|s| s.0 == TrackingState::Ok);
+    assert!(
+        first_ok.is_some_and(|k| k > 30),
+        "initialised at {first_ok:?}"
+    );
+    assert!(without[..30].iter().all(|s| s.1.is_none()));
+    // With it: a rotation-only pose from the first frame, and the same map later.
+    assert!(
+        with[..30]
+            .iter()
+            .all(|s| s.0 == TrackingState::RotationOnly && s.1.is_some()),
+        "{:?}",
+        with[..30].iter().map(|s| s.0).collect::<Vec<_>>()
+    );
+    assert_eq!(
+        with.iter().position(|s| s.0 == TrackingState::Ok),
+        first_ok,
+        "the map starts where it did without"
+    );
+    // Every pose (rotation-only or not) in one frame, the first camera's: its rotation
+    // against the ground truth relative to frame 0.
+    let err = |(_, p, g): &(TrackingState, Option<Isometry3<f64>>, Isometry3<f64>)| {
+        let p = p.expect("a pose");
+        (p.rotation.inverse() * g.rotation).angle().to_degrees()
+    };
+    let worst_rot = with[..30].iter().map(err).fold(0.0, f64::max);
+    assert!(worst_rot < 0.3, "rotation-only error {worst_rot}°");
+    // The map's first poses continue in the chain's frame: its two-view start on this
+    // sparse cabin is 2–3° off (and drifts after; not this test's business), where a map
+    // left in the last reference's frame is off by the 30° the head turned since the
+    // chain's origin (measured: 32.8° with the map at the last reference).
+    let first_mapped = with
+        .iter()
+        .filter(|s| s.0 == TrackingState::Ok)
+        .take(5)
+        .map(err)
+        .fold(0.0, f64::max);
+    assert!(
+        first_mapped < 5.0,
+        "mapped error {first_mapped}° (frame of the chain lost?)"
+    );
+    // Rotation-only poses keep the centre at the origin.
+    assert!(with[..30]
+        .iter()
+        .all(|s| s.1.is_some_and(|p| p.translation.vector.norm() < 1e-12)));
+}

@@ -23,13 +23,30 @@ fn tracking_holds_and_lockstep_is_deterministic() {
         assert!(x == y, "{f} differs between two lock-step runs");
     }
     assert_eq!(a["branches"], b["branches"]);
-    // Initialisation bounds, frames. World: the issue's goal (0.5 s). Cabin: what the branch
-    // achieves today on this drive (≈ 60 frames; the goal of 15 is open, see issue 5's note).
-    for (ctx, max_init) in [("extra", 15), ("intra", 75)] {
+    // Initialisation bounds, frames before the map (with or without a rotation-only pose).
+    // World: the issue's goal (0.5 s). Cabin: what the branch achieves today on this drive
+    // (19 frames; the goal of 15 is open, see issue 5's note), and its rotation-only poses
+    // cover the frames before the map (0 without a pose today; the world has none).
+    for (ctx, max_init, max_no_pose) in [("extra", 15, 15), ("intra", 30, 5)] {
         let ok = a["branches"][ctx]["ok"].as_u64().unwrap();
         let lost = a["branches"][ctx]["lost"].as_u64().unwrap();
-        let ni = a["branches"][ctx]["not_initialised"].as_u64().unwrap();
-        assert!(ni <= max_init, "{ctx} took {ni} frames to initialise");
+        let no_pose = a["branches"][ctx]["not_initialised"].as_u64().unwrap();
+        let rot_only = a["branches"][ctx]["rotation_only"].as_u64().unwrap();
+        let before = no_pose + rot_only;
+        assert!(
+            before <= max_init,
+            "{ctx} took {before} frames to build its map"
+        );
+        assert!(
+            no_pose <= max_no_pose,
+            "{ctx}: {no_pose} frames without a pose"
+        );
+        if ctx == "extra" {
+            assert_eq!(
+                rot_only, 0,
+                "the world branch has no rotation-only tracking"
+            );
+        }
         // Once initialised, the branch holds: at most 1 % of the remaining frames lost.
         assert!(
             lost * 100 <= (ok + lost),

@@ -712,3 +712,56 @@ fn rotation_only_poses_before_the_map_share_its_frame() {
         .iter()
         .all(|s| s.1.is_some_and(|p| p.translation.vector.norm() < 1e-12)));
 }
+
+#[test]
+fn rotation_only_bad_input_reports_no_invented_pose() {
+    let cam = camera();
+    let sc = cabin_scene(700, 11);
+    let mut rng = Rng::new(13);
+    let cfg = BranchConfig {
+        rotation_only_before_init: true,
+        init_min_parallax_deg: 1.0,
+        ..BranchConfig::for_context(Context::Intra)
+    };
+    // The unwrap: the cabin's defaults are valid; a failure fails the test.
+    let mut b = SlamBranch::new("cabin", Context::Intra, cam.clone(), cfg).unwrap();
+    let gray = opencv::core::Mat::default();
+    let (mut f, mut out) = (Features::default(), TrackOutput::default());
+    let t = |k: usize| k as i64 * 33_333_333;
+    // No features: no chain, no pose.
+    b.track(t(0), &gray, &f, &mut out).unwrap();
+    assert_eq!(out.state, TrackingState::NotInitialised);
+    assert!(out.pose.is_none());
+    for k in 1..6 {
+        render(&sc, &cam, &head_pose(k), &mut rng, &mut f);
+        b.track(t(k), &gray, &f, &mut out).unwrap();
+    }
+    assert_eq!(out.state, TrackingState::RotationOnly);
+    assert!(out.pose.is_some());
+    // Same time again, then time going backwards: skipped, no pose.
+    b.track(t(5), &gray, &f, &mut out).unwrap();
+    assert!(out.pose.is_none());
+    b.track(t(2), &gray, &f, &mut out).unwrap();
+    assert!(out.pose.is_none());
+    assert_eq!(b.stats().skipped, 2);
+    // Garbage keypoints among good ones: a pose still (or none), never a panic nor a NaN.
+    render(&sc, &cam, &head_pose(6), &mut rng, &mut f);
+    f.keypoints[0].x = f32::NAN;
+    f.keypoints[1].x = 1e9;
+    f.keypoints[1].octave = 200;
+    b.track(t(6), &gray, &f, &mut out).unwrap();
+    if let Some(p) = out.pose {
+        assert!(p.rotation.coords.iter().all(|c| c.is_finite()), "{p:?}");
+    }
+    // Covered lens before the map: the chain ends, no pose; the next chain is a new map.
+    f.clear();
+    b.track(t(7), &gray, &f, &mut out).unwrap();
+    assert_eq!(out.state, TrackingState::NotInitialised);
+    assert!(out.pose.is_none());
+    assert_eq!(b.stats().new_maps, 1);
+    // Features back: a new chain at its own origin.
+    render(&sc, &cam, &head_pose(8), &mut rng, &mut f);
+    b.track(t(8), &gray, &f, &mut out).unwrap();
+    assert_eq!(out.state, TrackingState::RotationOnly);
+    assert!(out.pose.is_some_and(|p| p.rotation.angle() < 1e-12));
+}

@@ -456,8 +456,9 @@ impl SlamBranch {
         let est = super::rotation_only::estimate_rotation(
             &self.camera,
             &self.pyramid,
-            &reference.keypoints,
+            &reference.bearings,
             &self.cur.keypoints,
+            &self.cur.bearings,
             pairs,
             &mut self.rot_scratch,
         )?;

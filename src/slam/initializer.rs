@@ -459,7 +459,7 @@ pub fn normalised(camera: &Camera, px: &Point2<f64>) -> Option<Point2<f64>> {
 /// backward: the second centre is `C₂ = −Rᵀ t` in the first camera's frame. 90 when the two
 /// centres coincide (no direction).
 pub fn motion_heading_deg(t21: &Isometry3<f64>) -> f64 {
-    let c2 = -(t21.rotation.inverse() * t21.translation.vector);
+    let c2 = t21.inverse().translation.vector;
     let n = c2.norm();
     if !(n.is_finite() && n > 0.0) {
         return 90.0;

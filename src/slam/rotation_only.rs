@@ -46,45 +46,49 @@ pub struct RotationEstimate {
 #[derive(Clone, Debug, Default)]
 pub struct RotationScratch {
     b1: Vec<Vector3<f64>>,
+    b2: Vec<Vector3<f64>>,
     px2: Vec<(Point2<f64>, f64)>,
     inlier: Vec<bool>,
     best: Vec<bool>,
 }
 
-/// `R₂₁` from matched keypoints `(i in kps1, j in kps2)`; `None` when too few matches fit a
+/// `R₂₁` from matches `(i, j)` of the first frame's unit bearings `bearings1` (as
+/// [`Camera::unproject`] gives them, zero where it could not) to the second frame's
+/// keypoints `kps2` and their bearings `bearings2`; `None` when too few matches fit a
 /// rotation (see the module doc). Deterministic (a fixed sampling sequence).
 pub fn estimate_rotation(
     camera: &Camera,
     pyramid: &ScalePyramid,
-    kps1: &[Keypoint],
+    bearings1: &[Vector3<f64>],
     kps2: &[Keypoint],
+    bearings2: &[Vector3<f64>],
     pairs: &[(u32, u32)],
     s: &mut RotationScratch,
 ) -> Option<RotationEstimate> {
     s.b1.clear();
+    s.b2.clear();
     s.px2.clear();
     for &(i, j) in pairs {
-        let (Some(a), Some(b)) = (kps1.get(i as usize), kps2.get(j as usize)) else {
+        let (Some(d1), Some(b), Some(d2)) = (
+            bearings1.get(i as usize),
+            kps2.get(j as usize),
+            bearings2.get(j as usize),
+        ) else {
             continue;
         };
-        let Some(d) = camera.unproject(&Point2::new(a.x as f64, a.y as f64)) else {
-            continue;
-        };
-        let n = d.norm();
-        if !(n.is_finite() && n > 0.0) {
+        // Zero: outside the camera model's domain.
+        if !(valid(d1) && valid(d2)) {
             continue;
         }
         let th = INLIER_PX * pyramid.sigma2(b.octave).sqrt();
-        s.b1.push(d / n);
+        s.b1.push(*d1);
+        s.b2.push(*d2);
         s.px2.push((Point2::new(b.x as f64, b.y as f64), th * th));
     }
     let n = s.b1.len();
     if n < MIN_INLIERS {
         return None;
     }
-    // Bearings of the second frame, for the minimal samples.
-    let bearing2 =
-        |k: usize| -> Option<Vector3<f64>> { camera.unproject(&s.px2[k].0).map(|d| d / d.norm()) };
     let mut best_count = 0;
     s.best.clear();
     s.best.resize(n, false);
@@ -97,10 +101,7 @@ pub fn estimate_rotation(
             .wrapping_add(1_442_695_040_888_963_407);
         let k1 = (seed >> 33) as usize % n;
         let k2 = (k1 + 1 + (seed >> 11) as usize % (n - 1)) % n;
-        let (Some(c1), Some(c2)) = (bearing2(k1), bearing2(k2)) else {
-            continue;
-        };
-        let h = c1 * s.b1[k1].transpose() + c2 * s.b1[k2].transpose();
+        let h = s.b2[k1] * s.b1[k1].transpose() + s.b2[k2] * s.b1[k2].transpose();
         let Some(r) = kabsch(&h) else { continue };
         let count = count_inliers(camera, &r, &s.b1, &s.px2, &mut s.inlier);
         if count > best_count {
@@ -114,9 +115,7 @@ pub fn estimate_rotation(
     // Least squares on the inliers, then the final inlier set and its error.
     let mut h = Matrix3::zeros();
     for k in (0..n).filter(|&k| s.best[k]) {
-        if let Some(c) = bearing2(k) {
-            h += c * s.b1[k].transpose();
-        }
+        h += s.b2[k] * s.b1[k].transpose();
     }
     let r = kabsch(&h)?;
     let inliers = count_inliers(camera, &r, &s.b1, &s.px2, &mut s.inlier);
@@ -135,6 +134,12 @@ pub fn estimate_rotation(
         inliers,
         rms_px,
     })
+}
+
+/// Whether `d` is a bearing (finite, not the zero of an unprojection that failed).
+fn valid(d: &Vector3<f64>) -> bool {
+    let n = d.norm_squared();
+    n.is_finite() && n > 0.5
 }
 
 /// The rotation `R` maximising `Σ bᵢᵀ R aᵢ` given `H = Σ bᵢ aᵢᵀ` (Kabsch); `None` when the
@@ -216,8 +221,18 @@ mod tests {
         let cam = Camera::pinhole(480, 480, 240.0, 240.0, 239.5, 239.5);
         let pyr = ScalePyramid::new(1.2, 8);
         let (a, b) = views(r, t);
+        let bearings = |kps: &[Keypoint]| -> Vec<Vector3<f64>> {
+            kps.iter()
+                .map(|k| {
+                    cam.unproject(&Point2::new(k.x as f64, k.y as f64))
+                        .unwrap_or_else(Vector3::zeros)
+                })
+                .collect()
+        };
+        let (ba, bb) = (bearings(&a), bearings(&b));
         let pairs: Vec<(u32, u32)> = (0..a.len() as u32).map(|i| (i, i)).collect();
-        estimate_rotation(&cam, &pyr, &a, &b, &pairs, &mut RotationScratch::default())
+        let mut s = RotationScratch::default();
+        estimate_rotation(&cam, &pyr, &ba, &b, &bb, &pairs, &mut s)
     }
 
     #[test]

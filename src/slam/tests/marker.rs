@@ -3,7 +3,7 @@
 //! which the dashboard marker (DICT_4X4_50 id 7, 9 cm) is drawn through its true homography,
 //! so detection, PnP and the scale fit run on real pixels.
 
-use super::synthetic::{render, Rng, Scene};
+use super::synthetic::{render, scene_with, Rng, Scene};
 use crate::context_kind::Context;
 use crate::features::Features;
 use crate::geometry::Camera;
@@ -28,26 +28,9 @@ fn camera() -> Camera {
 
 /// Cabin points: a box 0.6–1.6 m ahead.
 fn cabin(n: usize, seed: u64) -> Scene {
-    let mut r = Rng::new(seed);
-    let mut sc = Scene {
-        points: Vec::new(),
-        descs: Vec::new(),
-        octaves: Vec::new(),
-    };
-    for _ in 0..n {
-        sc.points.push(Vector3::new(
-            r.range(-0.9, 0.9),
-            r.range(-0.6, 0.6),
-            r.range(0.6, 1.6),
-        ));
-        let mut d = [0u8; 32];
-        for b in d.iter_mut() {
-            *b = r.u64() as u8;
-        }
-        sc.descs.push(d);
-        sc.octaves.push((r.u64() % 4) as u8);
-    }
-    sc
+    scene_with(n, seed, |r| {
+        Vector3::new(r.range(-0.9, 0.9), r.range(-0.6, 0.6), r.range(0.6, 1.6))
+    })
 }
 
 /// Head-like camera→cabin pose at frame `k`: centimetres of sway, glances of a few degrees.

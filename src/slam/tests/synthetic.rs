@@ -42,30 +42,35 @@ pub struct Scene {
     pub octaves: Vec<u8>,
 }
 
+/// A corridor of points around the path (z forward), 3–40 m deep.
 pub fn scene(n: usize, seed: u64) -> Scene {
-    let mut r = Rng::new(seed);
-    let mut points = Vec::new();
-    let mut descs = Vec::new();
-    let mut octaves = Vec::new();
-    for _ in 0..n {
-        // A corridor of points around the path (z forward), 3–40 m deep.
-        points.push(Vector3::new(
+    scene_with(n, seed, |r| {
+        Vector3::new(
             r.range(-12.0, 12.0),
             r.range(-4.0, 3.0),
             r.range(-5.0, 45.0),
-        ));
+        )
+    })
+}
+
+/// `n` points drawn by `point`, each with a random descriptor and octave (drawn after it).
+pub fn scene_with(n: usize, seed: u64, mut point: impl FnMut(&mut Rng) -> Vector3<f64>) -> Scene {
+    let mut r = Rng::new(seed);
+    let mut sc = Scene {
+        points: Vec::with_capacity(n),
+        descs: Vec::with_capacity(n),
+        octaves: Vec::with_capacity(n),
+    };
+    for _ in 0..n {
+        sc.points.push(point(&mut r));
         let mut d = [0u8; 32];
         for b in d.iter_mut() {
             *b = r.u64() as u8;
         }
-        descs.push(d);
-        octaves.push((r.u64() % 4) as u8);
+        sc.descs.push(d);
+        sc.octaves.push((r.u64() % 4) as u8);
     }
-    Scene {
-        points,
-        descs,
-        octaves,
-    }
+    sc
 }
 
 /// Camera→world pose at frame `k`: forward along z with a lateral weave and some yaw/pitch.
@@ -597,27 +602,10 @@ fn initialisation_heading_check_rejects_sideways_motion_only() {
 
 /// A cabin: points 0.6–2 m in front of the camera, spread over the view.
 fn cabin_scene(n: usize, seed: u64) -> Scene {
-    let mut r = Rng::new(seed);
-    let mut sc = Scene {
-        points: Vec::new(),
-        descs: Vec::new(),
-        octaves: Vec::new(),
-    };
-    for _ in 0..n {
+    scene_with(n, seed, |r| {
         let z = r.range(0.6, 2.0);
-        sc.points.push(Vector3::new(
-            r.range(-1.2, 1.2) * z,
-            r.range(-0.9, 0.9) * z,
-            z,
-        ));
-        let mut d = [0u8; 32];
-        for b in d.iter_mut() {
-            *b = r.u64() as u8;
-        }
-        sc.descs.push(d);
-        sc.octaves.push((r.u64() % 4) as u8);
-    }
-    sc
+        Vector3::new(r.range(-1.2, 1.2) * z, r.range(-0.9, 0.9) * z, z)
+    })
 }
 
 /// A head in the cabin: for 30 frames turning about its centre (no parallax to initialise
@@ -636,20 +624,25 @@ fn head_pose(k: usize) -> Isometry3<f64> {
     Isometry3::from_parts(Translation3::from(t), rot)
 }
 
-/// States, poses and the ground truth of a branch on the head motion (60 frames).
-fn run_head(rotation_only: bool) -> Vec<(TrackingState, Option<Isometry3<f64>>, Isometry3<f64>)> {
-    let cam = camera();
-    let sc = cabin_scene(700, 11);
-    let mut rng = Rng::new(13);
-    // ORB-SLAM's initial parallax: the cabin's 0.5° can take noise under a pure rotation
-    // for parallax (an essential matrix initialised frame 4 of this motion).
+/// The cabin branch for the head motion, with or without rotation-only tracking. ORB-SLAM's
+/// initial parallax: the cabin's 0.5° can take noise under a pure rotation for parallax (an
+/// essential matrix initialised frame 4 of this motion).
+fn head_branch(cam: &Camera, rotation_only: bool) -> SlamBranch {
     let cfg = BranchConfig {
         rotation_only_before_init: rotation_only,
         init_min_parallax_deg: 1.0,
         ..BranchConfig::for_context(Context::Intra)
     };
     // The unwrap: the cabin's defaults are valid; a failure fails the test.
-    let mut b = SlamBranch::new("cabin", Context::Intra, cam.clone(), cfg).unwrap();
+    SlamBranch::new("cabin", Context::Intra, cam.clone(), cfg).unwrap()
+}
+
+/// States, poses and the ground truth of a branch on the head motion (60 frames).
+fn run_head(rotation_only: bool) -> Vec<(TrackingState, Option<Isometry3<f64>>, Isometry3<f64>)> {
+    let cam = camera();
+    let sc = cabin_scene(700, 11);
+    let mut rng = Rng::new(13);
+    let mut b = head_branch(&cam, rotation_only);
     let gray = opencv::core::Mat::default();
     let (mut f, mut out) = (Features::default(), TrackOutput::default());
     let mut v = Vec::new();
@@ -718,13 +711,7 @@ fn rotation_only_bad_input_reports_no_invented_pose() {
     let cam = camera();
     let sc = cabin_scene(700, 11);
     let mut rng = Rng::new(13);
-    let cfg = BranchConfig {
-        rotation_only_before_init: true,
-        init_min_parallax_deg: 1.0,
-        ..BranchConfig::for_context(Context::Intra)
-    };
-    // The unwrap: the cabin's defaults are valid; a failure fails the test.
-    let mut b = SlamBranch::new("cabin", Context::Intra, cam.clone(), cfg).unwrap();
+    let mut b = head_branch(&cam, true);
     let gray = opencv::core::Mat::default();
     let (mut f, mut out) = (Features::default(), TrackOutput::default());
     let t = |k: usize| k as i64 * 33_333_333;

@@ -91,10 +91,9 @@ pub struct BranchConfig {
     /// of 0.9998). 2.0° gave 2.37 / 1.38 / 1.59 px on the drives above.
     pub triangulation_min_parallax_deg: f64,
     /// Fuse a new keyframe's points with its covisible keyframes' (ORB-SLAM's
-    /// `SearchInNeighbors`). Off by default: measured on the synthetic drives it holds the
-    /// world branch's scale (garage: local scale constant within 2 % over 90 frames instead
-    /// of drifting 15 %) but the world branch then loses tracking where the view changes fast
-    /// (garage frame 96); experimental until that is understood.
+    /// `SearchInNeighbors`). Off in [`BranchConfig::default`]; on for the world branch
+    /// ([`BranchConfig::for_context`], where it is measured), off for the cabin (neutral
+    /// there, and it moves the keyframe's triangulation onto the tracking thread).
     pub fuse_points: bool,
     /// Cull redundant keyframes (ORB-SLAM: 90 % of their points seen by three others).
     pub cull_keyframes: bool,
@@ -209,8 +208,24 @@ impl BranchConfig {
         /// of the image, and far scenery; ORB-SLAM's 30 is for whole frames. With 30 the
         /// highway world map fell to 25 inliers when a gantry passed overhead (frames
         /// 40–47) and was lost and restarted four times (5 maps, 91 % coverage); with 20 it
-        /// keeps one map (99 %); urban and garage are unchanged (never below 30).
-        const EXTRA_MIN_INLIERS: usize = 20;
+        /// kept one map (99 %). With point fusion (`EXTRA_FUSE_POINTS`) a duplicated point
+        /// no longer counts twice: on the seed-1 480² highway the gantry at frames 175–185
+        /// took the inliers to 17 and a new map started (ATE 29 % with `can_speed`); with 15
+        /// it keeps one map (0.32 %). Urban and garage never come near it.
+        const EXTRA_MIN_INLIERS: usize = 15;
+        /// World branch: ORB-SLAM's map-point fusion after each keyframe's triangulation.
+        /// Without it the same scene point lives on as several map points, each seen by a few
+        /// keyframes: consecutive keyframes share few points, the local BA's free window
+        /// floats against its fixed keyframes and the scale and heading drift (seed-4 480²
+        /// highway: the world's rotation 58° off over frames 180–240 while tracking held
+        /// 50–150 inliers). Measured on the 15 480² drives (`scripts/slam-seeds`, three
+        /// presets × seeds 1–5) with `EXTRA_MIN_INLIERS` 15: with `can_speed`, ATE mean
+        /// 1.60 → 0.72 %, median 0.42 → 0.29 %, worst 10.06 → 3.75 %, ≤ 0.5 % on 10 → 12
+        /// drives, coverage ≥ 0.95 on 14 → 15, the online frame-to-frame rotation error's
+        /// worst 0.77 → 0.36°; without scale, ATE mean 4.43 → 2.89 %, median 1.26 → 0.86 %,
+        /// ≤ 0.5 % on 0 → 4. The cabin is neutral with it (marker error mean 1.55 → 1.61 px,
+        /// median 1.14 → 1.00 px; rotation 0.25 → 0.26°) and keeps it off.
+        const EXTRA_FUSE_POINTS: bool = true;
         /// World branch: only the model R_H picks is tried at initialisation. Falling back
         /// to the essential matrix when the homography preferred by R_H is ambiguous took
         /// an ill-conditioned reconstruction on the garage (R_H 0.48, parallax 1.2°): its
@@ -296,6 +311,7 @@ impl BranchConfig {
             Context::Extra => BranchConfig {
                 new_map_after_s: EXTRA_NEW_MAP_AFTER_S,
                 min_inliers: EXTRA_MIN_INLIERS,
+                fuse_points: EXTRA_FUSE_POINTS,
                 init_try_other_model: EXTRA_TRY_OTHER_MODEL,
                 init_min_parallax_deg: EXTRA_INIT_PARALLAX_DEG,
                 init_max_heading_deg: EXTRA_INIT_MAX_HEADING_DEG,

@@ -486,6 +486,76 @@ fn tracking_cost_at_1000_features() {
     }
 }
 
+/// Runs the corridor for 90 frames with `fuse_points` on or off (otherwise the world
+/// branch's defaults) and returns (Ok frames, ATE % of path, map points, map points that
+/// duplicate another: each map point is the scene point with the nearest descriptor, and a
+/// scene point held by k map points counts k − 1).
+fn corridor_with_fusion(fuse: bool) -> (usize, f64, usize, usize) {
+    let cam = camera();
+    let sc = scene(2000, 7);
+    let mut rng = Rng::new(99);
+    let cfg = BranchConfig {
+        fuse_points: fuse,
+        ..BranchConfig::for_context(Context::Extra)
+    };
+    // The unwrap: the world defaults with one flag changed are valid; a failure fails the test.
+    let mut b = SlamBranch::new("fuse", Context::Extra, cam.clone(), cfg).unwrap();
+    let gray = opencv::core::Mat::default();
+    let (mut f, mut out) = (Features::default(), TrackOutput::default());
+    let mut est = Vec::new();
+    for k in 0..90 {
+        render(&sc, &cam, &gt_pose(k), &mut rng, &mut f);
+        b.track(k as i64 * 33_333_333, &gray, &f, &mut out).unwrap();
+        if let (TrackingState::Ok, Some(p)) = (out.state, out.pose) {
+            est.push((p, gt_pose(k)));
+        }
+    }
+    let (ate, _, len) = errors(&est);
+    let mut held = vec![0usize; sc.descs.len()];
+    let map = b.map();
+    for p in map.points.values() {
+        // The scene's descriptors are random: the nearest is the point's own (3 bits
+        // flipped per observation), any other ~128 bits away.
+        if let Some((i, _)) = sc
+            .descs
+            .iter()
+            .enumerate()
+            .map(|(i, d)| (i, crate::slam::frame::hamming(d, &p.descriptor)))
+            .filter(|&(_, h)| h < 40)
+            .min_by_key(|&(_, h)| h)
+        {
+            held[i] += 1;
+        }
+    }
+    let dup = held.iter().map(|&k| k.saturating_sub(1)).sum();
+    (est.len(), 100.0 * ate / len, map.points.len(), dup)
+}
+
+#[test]
+fn point_fusion_merges_duplicated_points() {
+    let (ok_off, ate_off, n_off, dup_off) = corridor_with_fusion(false);
+    let (ok_on, ate_on, n_on, dup_on) = corridor_with_fusion(true);
+    eprintln!(
+        "fusion off: {ok_off} Ok, ATE {ate_off:.2} %, {n_off} points, {dup_off} duplicates; \
+         on: {ok_on} Ok, ATE {ate_on:.2} %, {n_on} points, {dup_on} duplicates"
+    );
+    assert!(
+        ok_off >= 80 && ok_on >= 80,
+        "tracking held: {ok_off} / {ok_on} Ok frames"
+    );
+    // Without fusion a point re-triangulated by a later keyframe lives on twice.
+    assert!(
+        dup_off > 0,
+        "the corridor should duplicate points without fusion"
+    );
+    // Measured: 32 → 13. Some stay: a point that was never in a fused keyframe's view.
+    assert!(
+        5 * dup_on <= 3 * dup_off,
+        "fusion should merge at least 40 % of the duplicates: {dup_on} vs {dup_off}"
+    );
+    assert!(ate_on < 1.0, "ATE with fusion {ate_on:.2} % of path");
+}
+
 /// Keyframes a branch inserts while the camera, after initialising on the forward path,
 /// stops and turns in place (0.25° per frame for 60 frames, no translation), counted from
 /// the 20th frame of the turn (a keyframe early in the turn still has the path's baseline

@@ -77,7 +77,13 @@ pub struct BranchConfig {
     /// Window factor of the local-map projection search when tracking (ORB-SLAM: 1, i.e.
     /// 2.5–4 px × the level's scale).
     pub local_search_factor: f64,
-    /// Covisible keyframes free in the local BA.
+    /// Covisible keyframes free in the local BA (ORB-SLAM3 frees every covisible one). The
+    /// world branch was measured with 20 (session 13, with point fusion, 15 480² drives,
+    /// `can_speed`): ATE mean 0.72 → 0.44 %, worst 3.75 → 1.00 % (the seed-5 garage's
+    /// 0.13°/frame rotation drift gone), but ≤ 0.5 % on 12 → 10 drives, 15 lost the seed-4
+    /// highway's map and 40 broke four urban drives (3.9–19.3 %); each BA took about twice
+    /// as long, and real-time runs of the 480² demo drive on 2 cores dropped 6–24 frames
+    /// in 3 of 5 runs (0 of 4 with 10). Kept at 10.
     pub local_window: usize,
     /// Covisible keyframes used to triangulate new points.
     pub triangulation_neighbours: usize,
@@ -226,18 +232,6 @@ impl BranchConfig {
         /// ≤ 0.5 % on 0 → 4. The cabin is neutral with it (marker error mean 1.55 → 1.61 px,
         /// median 1.14 → 1.00 px; rotation 0.25 → 0.26°) and keeps it off.
         const EXTRA_FUSE_POINTS: bool = true;
-        /// World branch: covisible keyframes free in the local BA (the default 10; ORB-SLAM3
-        /// frees every covisible keyframe). With fusion, a new keyframe shares points with
-        /// many more keyframes than ten, and a window of ten left the rest fixed against a
-        /// free block that could rotate: on the seed-5 480² garage the world's rotation
-        /// drifted 0.13°/frame from the start (38° by frame 280, ATE 3.75 % with
-        /// `can_speed`); with 20 it is 0.94° RMS (0.62 %). On the 15 480² drives with
-        /// `can_speed`: ATE mean 0.72 → 0.44 %, worst 3.75 → 1.00 %, marker error mean 5.7 →
-        /// 4.7 px (worst 22.2 → 7.7 px), but median 0.29 → 0.34 % and ≤ 0.5 % on 12 → 10
-        /// drives (the urban ones move from 0.2 to 0.3–0.6 %); 15 lost the seed-4 highway's
-        /// map (28.7 %). The BA runs on the mapping worker; in lock-step it costs the world
-        /// stage about 5 ms a frame on average (seed-4 highway 18.2 → 23.0 ms).
-        const EXTRA_LOCAL_WINDOW: usize = 20;
         /// World branch: only the model R_H picks is tried at initialisation. Falling back
         /// to the essential matrix when the homography preferred by R_H is ambiguous took
         /// an ill-conditioned reconstruction on the garage (R_H 0.48, parallax 1.2°): its
@@ -324,7 +318,6 @@ impl BranchConfig {
                 new_map_after_s: EXTRA_NEW_MAP_AFTER_S,
                 min_inliers: EXTRA_MIN_INLIERS,
                 fuse_points: EXTRA_FUSE_POINTS,
-                local_window: EXTRA_LOCAL_WINDOW,
                 init_try_other_model: EXTRA_TRY_OTHER_MODEL,
                 init_min_parallax_deg: EXTRA_INIT_PARALLAX_DEG,
                 init_max_heading_deg: EXTRA_INIT_MAX_HEADING_DEG,

@@ -83,7 +83,7 @@ pub struct BranchConfig {
     /// 0.13°/frame rotation drift gone), but ≤ 0.5 % on 12 → 10 drives, 15 lost the seed-4
     /// highway's map and 40 broke four urban drives (3.9–19.3 %); each BA took about twice
     /// as long, and real-time runs of the 480² demo drive on 2 cores dropped 6–24 frames
-    /// in 3 of 5 runs (0 of 4 with 10). Kept at 10.
+    /// in 3 of 5 runs (with 10: none in 5; without fusion: 3 frames in 1 of 2). Kept at 10.
     pub local_window: usize,
     /// Covisible keyframes used to triangulate new points.
     pub triangulation_neighbours: usize,

@@ -227,9 +227,10 @@ impl BranchConfig {
         /// 50–150 inliers). Measured on the 15 480² drives (`scripts/slam-seeds`, three
         /// presets × seeds 1–5) with `EXTRA_MIN_INLIERS` 15: with `can_speed`, ATE mean
         /// 1.60 → 0.72 %, median 0.42 → 0.29 %, worst 10.06 → 3.75 %, ≤ 0.5 % on 10 → 12
-        /// drives, coverage ≥ 0.95 on 14 → 15, the online frame-to-frame rotation error's
-        /// worst 0.77 → 0.36°; without scale, ATE mean 4.43 → 2.89 %, median 1.26 → 0.86 %,
-        /// ≤ 0.5 % on 0 → 4. The cabin is neutral with it (marker error mean 1.55 → 1.61 px,
+        /// drives, coverage ≥ 0.95 on 14 → 15; without scale, ATE mean 4.43 → 2.89 %,
+        /// median 1.26 → 0.86 %, ≤ 0.5 % on 0 → 4, but the online frame-to-frame rotation
+        /// error mean / worst 0.22 / 0.77 → 0.30 / 1.77° (the seed-3 highway, whose map now
+        /// starts at frame 21 instead of 11, coverage 0.967 → 0.903). The cabin is neutral with it (marker error mean 1.55 → 1.61 px,
         /// median 1.14 → 1.00 px; rotation 0.25 → 0.26°) and keeps it off.
         const EXTRA_FUSE_POINTS: bool = true;
         /// World branch: only the model R_H picks is tried at initialisation. Falling back

@@ -500,16 +500,10 @@ fn corridor_with_fusion(fuse: bool) -> (usize, f64, usize, usize) {
     };
     // The unwrap: the world defaults with one flag changed are valid; a failure fails the test.
     let mut b = SlamBranch::new("fuse", Context::Extra, cam.clone(), cfg).unwrap();
-    let gray = opencv::core::Mat::default();
-    let (mut f, mut out) = (Features::default(), TrackOutput::default());
-    let mut est = Vec::new();
-    for k in 0..90 {
-        render(&sc, &cam, &gt_pose(k), &mut rng, &mut f);
-        b.track(k as i64 * 33_333_333, &gray, &f, &mut out).unwrap();
-        if let (TrackingState::Ok, Some(p)) = (out.state, out.pose) {
-            est.push((p, gt_pose(k)));
-        }
-    }
+    let est: Vec<_> = track_sequence(&mut b, &sc, &cam, 90, gt_pose, &mut rng)
+        .into_iter()
+        .filter_map(|(s, p, g)| p.filter(|_| s == TrackingState::Ok).map(|p| (p, g)))
+        .collect();
     let (ate, _, len) = errors(&est);
     let mut held = vec![0usize; sc.descs.len()];
     let map = b.map();
@@ -707,21 +701,37 @@ fn head_branch(cam: &Camera, rotation_only: bool) -> SlamBranch {
     SlamBranch::new("cabin", Context::Intra, cam.clone(), cfg).unwrap()
 }
 
+/// State, pose and ground truth of each frame, frame by frame.
+type Run = Vec<(TrackingState, Option<Isometry3<f64>>, Isometry3<f64>)>;
+
+/// Tracks `frames` frames of `sc` seen from `pose(k)` (30 FPS) with `b`.
+fn track_sequence(
+    b: &mut SlamBranch,
+    sc: &Scene,
+    cam: &Camera,
+    frames: usize,
+    pose: impl Fn(usize) -> Isometry3<f64>,
+    rng: &mut Rng,
+) -> Run {
+    let gray = opencv::core::Mat::default();
+    let (mut f, mut out) = (Features::default(), TrackOutput::default());
+    let mut v = Vec::with_capacity(frames);
+    for k in 0..frames {
+        let twc = pose(k);
+        render(sc, cam, &twc, rng, &mut f);
+        b.track(k as i64 * 33_333_333, &gray, &f, &mut out).unwrap();
+        v.push((out.state, out.pose, twc));
+    }
+    v
+}
+
 /// States, poses and the ground truth of a branch on the head motion (60 frames).
-fn run_head(rotation_only: bool) -> Vec<(TrackingState, Option<Isometry3<f64>>, Isometry3<f64>)> {
+fn run_head(rotation_only: bool) -> Run {
     let cam = camera();
     let sc = cabin_scene(700, 11);
     let mut rng = Rng::new(13);
     let mut b = head_branch(&cam, rotation_only);
-    let gray = opencv::core::Mat::default();
-    let (mut f, mut out) = (Features::default(), TrackOutput::default());
-    let mut v = Vec::new();
-    for k in 0..60 {
-        render(&sc, &cam, &head_pose(k), &mut rng, &mut f);
-        b.track(k as i64 * 33_333_333, &gray, &f, &mut out).unwrap();
-        v.push((out.state, out.pose, head_pose(k)));
-    }
-    v
+    track_sequence(&mut b, &sc, &cam, 60, head_pose, &mut rng)
 }
 
 #[test]

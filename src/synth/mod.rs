@@ -61,6 +61,9 @@ pub struct SynthArgs {
     /// Random seed.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Rays per pixel side of each pixel's colour (1 = point sampling, no anti-aliasing).
+    #[arg(long, default_value_t = raycast::PIXEL_SUBSAMPLES)]
+    pub subsamples: usize,
 }
 
 /// Runs `seer-var synth`.
@@ -70,6 +73,10 @@ pub fn run_cli(args: &SynthArgs) -> anyhow::Result<()> {
     cfg.size = args.size;
     cfg.camera = CameraModel::parse(&args.camera)?;
     cfg.seed = args.seed;
+    if args.subsamples == 0 {
+        anyhow::bail!("--subsamples 0: expected at least 1 ray per pixel side");
+    }
+    cfg.subsamples = args.subsamples;
     let s = synthesize(&cfg, &args.out)?;
     println!(
         "synth: wrote {} frames ({}x{}, {}, preset {}) to {}; path {:.1} m; rendering {:.2} ms/frame mean",
@@ -194,6 +201,9 @@ pub struct SynthConfig {
     pub camera: CameraModel,
     /// Seed of every random choice (same seed → same bytes).
     pub seed: u64,
+    /// Rays per pixel side of each pixel's colour (`raycast::PIXEL_SUBSAMPLES`; 1 = point
+    /// sampling). Depth and labels always come from the pixel's centre ray.
+    pub subsamples: usize,
 }
 
 impl SynthConfig {
@@ -212,6 +222,7 @@ impl SynthConfig {
             size: 480,
             camera: CameraModel::Pinhole,
             seed: 1,
+            subsamples: raycast::PIXEL_SUBSAMPLES,
         })
     }
 }
@@ -369,7 +380,7 @@ impl Drive {
         );
         let (cabin, cabin_marker) =
             cabin::build_cabin(&mut cabin_rng, aruco_bits(cabin::CABIN_MARKER_ID)?);
-        let renderer = raycast::Renderer::new(&camera);
+        let renderer = raycast::Renderer::with_subsamples(&camera, cfg.subsamples);
         Ok(Drive {
             cfg: cfg.clone(),
             camera,

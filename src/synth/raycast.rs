@@ -89,6 +89,8 @@ pub struct Renderer {
     height: usize,
     /// Unit bearing per pixel (camera frame); `None` where the model has no ray.
     rays: Vec<Option<[f32; 3]>>,
+    /// Sub-samples per pixel side of every pixel's colour (1 = the centre ray only).
+    subsamples: usize,
 }
 
 /// What a ray hit first.
@@ -112,6 +114,33 @@ struct DecalHit {
 /// Sub-samples per pixel side for decal pixels (4 × 4).
 const DECAL_SUBSAMPLES: usize = 4;
 
+/// Sub-samples per pixel side of every other pixel's colour (2 × 2): a camera integrates the
+/// light over each pixel, so an edge inside a pixel gives a level between its two sides.
+/// With point sampling (1, the renders before session 14) the image is the same for any
+/// position of an edge within a pixel, and no feature detector can place a corner better
+/// than the pixel grid: keypoints matched against their map points were off by about one
+/// level pixel RMS, 2.5 times the grid's own ±0.5 px, and sub-pixel refinement made SLAM
+/// worse (15 480² drives, `can_speed`: world ATE mean 0.72 → 1.17 %). On 2 × 2 renders the
+/// same tracker, unrefined, gave world ATE mean 0.81 %, median 0.19 % (0.29 % on point-
+/// sampled ones), and the cabin's map within 15 frames on 15 of 15 drives (11 of 15).
+/// Rendering costs about 3 times as long (60 480² frames: 3.7 → 11.2 s here).
+pub const PIXEL_SUBSAMPLES: usize = 2;
+
+/// The `n` × `n` rays through the centres of a pixel's sub-pixels: `d` is the pixel's
+/// centre ray, `ddx` and `ddy` its change over one pixel (`Renderer::footprint`).
+fn sub_rays(d: [f32; 3], ddx: [f32; 3], ddy: [f32; 3], n: usize) -> impl Iterator<Item = [f32; 3]> {
+    let nf = n as f32;
+    (0..n * n).map(move |k| {
+        let fx = ((k % n) as f32 + 0.5) / nf - 0.5;
+        let fy = ((k / n) as f32 + 0.5) / nf - 0.5;
+        [
+            d[0] + fx * ddx[0] + fy * ddy[0],
+            d[1] + fx * ddx[1] + fy * ddy[1],
+            d[2] + fx * ddx[2] + fy * ddy[2],
+        ]
+    })
+}
+
 /// The decal's level over a pixel's footprint: the mean of `DECAL_SUBSAMPLES²` rays spread
 /// over the pixel (directions from the neighbouring pixels' rays), each met with the plane.
 fn decal_level(
@@ -124,33 +153,31 @@ fn decal_level(
 ) -> f32 {
     let a = decal.face.axis as usize;
     let mut sum = 0.0;
-    let n = DECAL_SUBSAMPLES as f32;
-    for sy in 0..DECAL_SUBSAMPLES {
-        let fy = (sy as f32 + 0.5) / n - 0.5;
-        for sx in 0..DECAL_SUBSAMPLES {
-            let fx = (sx as f32 + 0.5) / n - 0.5;
-            let r = [
-                d[0] + fx * ddx[0] + fy * ddy[0],
-                d[1] + fx * ddx[1] + fy * ddy[1],
-                d[2] + fx * ddx[2] + fy * ddy[2],
-            ];
-            if r[a].abs() < 1e-9 {
-                sum += 1.0;
-                continue;
-            }
-            let t = (plane - o[a]) / r[a];
-            let p = at(o, r, t);
-            let (u, v) = super::textures::face_uv(decal.face, p);
-            // Outside the marker and its quiet zone: the white of the quiet zone's rim.
-            sum += decal.level(u, v).unwrap_or(1.0);
+    for r in sub_rays(d, ddx, ddy, DECAL_SUBSAMPLES) {
+        if r[a].abs() < 1e-9 {
+            sum += 1.0;
+            continue;
         }
+        let t = (plane - o[a]) / r[a];
+        let p = at(o, r, t);
+        let (u, v) = super::textures::face_uv(decal.face, p);
+        // Outside the marker and its quiet zone: the white of the quiet zone's rim.
+        sum += decal.level(u, v).unwrap_or(1.0);
     }
+    let n = DECAL_SUBSAMPLES as f32;
     sum / (n * n)
 }
 
 impl Renderer {
-    /// Unprojects every pixel centre once.
+    /// Unprojects every pixel centre once; colours are supersampled over
+    /// [`PIXEL_SUBSAMPLES`]² sub-pixel rays (see there).
     pub fn new(camera: &Camera) -> Renderer {
+        Renderer::with_subsamples(camera, PIXEL_SUBSAMPLES)
+    }
+
+    /// [`Renderer::new`] with `n`² rays per pixel's colour (`n` ≥ 1; 1 = point sampling, the
+    /// centre ray only).
+    pub fn with_subsamples(camera: &Camera, n: usize) -> Renderer {
         let (w, h) = (camera.width as usize, camera.height as usize);
         let mut rays = Vec::with_capacity(w * h);
         for y in 0..h {
@@ -165,6 +192,7 @@ impl Renderer {
             width: w,
             height: h,
             rays,
+            subsamples: n.max(1),
         }
     }
 
@@ -210,10 +238,16 @@ impl Renderer {
                 }
             };
             let (rgb, label, depth) = match hit {
-                Hit::Sky => (world.sky, LABEL_EXTERIOR, DEPTH_FAR_MM),
+                Hit::Sky => (
+                    self.pixel_color(i, world.sky, cabin, world, &cc, &cw, (ss, cs)),
+                    LABEL_EXTERIOR,
+                    DEPTH_FAR_MM,
+                ),
                 Hit::Color(mut c, l, dh) => {
                     if let Some(dh) = dh {
                         c = self.supersample_decal(i, dh, cabin, world, &cc, &cw);
+                    } else {
+                        c = self.pixel_color(i, c, cabin, world, &cc, &cw, (ss, cs));
                     }
                     let z_mm = t * d[2] * 1000.0;
                     let depth = if z_mm >= DEPTH_FAR_MM as f32 {
@@ -235,6 +269,69 @@ impl Renderer {
 }
 
 impl Renderer {
+    /// Pixel `i`'s footprint: the bearing's change over one pixel in x and in y (central
+    /// differences of the neighbours' rays, one-sided at the border or next to a pixel
+    /// without a ray; zero where neither side has one).
+    fn footprint(&self, i: usize) -> [[f32; 3]; 2] {
+        let (x, y, w, h) = (i % self.width, i / self.width, self.width, self.height);
+        let ray = |x: usize, y: usize| self.rays[y * w + x];
+        let diff = |a: Option<[f32; 3]>, b: Option<[f32; 3]>, scale: f32| match (a, b) {
+            (Some(a), Some(b)) => Some([
+                (b[0] - a[0]) * scale,
+                (b[1] - a[1]) * scale,
+                (b[2] - a[2]) * scale,
+            ]),
+            _ => None,
+        };
+        let step = |lo: Option<[f32; 3]>, hi: Option<[f32; 3]>| {
+            let c = self.rays[i];
+            diff(lo, hi, 0.5)
+                .or_else(|| diff(c, hi, 1.0))
+                .or_else(|| diff(lo, c, 1.0))
+                .unwrap_or([0.0; 3])
+        };
+        let left = x.checked_sub(1).and_then(|x| ray(x, y));
+        let right = (x + 1 < w).then(|| ray(x + 1, y)).flatten();
+        let up = y.checked_sub(1).and_then(|y| ray(x, y));
+        let down = (y + 1 < h).then(|| ray(x, y + 1)).flatten();
+        [step(left, right), step(up, down)]
+    }
+
+    /// The colour of pixel `i` over its footprint: the mean of `subsamples`² rays spread
+    /// over the pixel (`centre`, the centre ray's colour, when point sampling).
+    #[allow(clippy::too_many_arguments)]
+    fn pixel_color(
+        &self,
+        i: usize,
+        centre: Rgb,
+        cabin: &Cabin,
+        world: &World,
+        cc: &Rt,
+        cw: &Rt,
+        steer_sc: (f32, f32),
+    ) -> Rgb {
+        let n = self.subsamples;
+        let Some(d) = self.rays[i].filter(|_| n > 1) else {
+            return centre;
+        };
+        let [ddx, ddy] = self.footprint(i);
+        let (o_cab, o_w) = (cc.t, cw.apply(cc.t));
+        let mut sum = [0.0f32; 3];
+        for r in sub_rays(d, ddx, ddy, n) {
+            let dc = cc.rot(r);
+            let c = match cast_cabin(cabin, o_cab, dc, steer_sc) {
+                CabinHit::Surface(_, c, _, _) => scale(c, CABIN_LIGHT),
+                CabinHit::Window(t_exit) => match cast_world(world, o_w, cw.rot(dc), t_exit).1 {
+                    Hit::Sky => world.sky,
+                    Hit::Color(c, _, _) => c,
+                },
+            };
+            sum = [sum[0] + c[0], sum[1] + c[1], sum[2] + c[2]];
+        }
+        let k = 1.0 / (n * n) as f32;
+        [sum[0] * k, sum[1] * k, sum[2] * k]
+    }
+
     /// The supersampled colour of decal pixel `i`.
     fn supersample_decal(
         &self,
@@ -245,32 +342,10 @@ impl Renderer {
         cc: &Rt,
         cw: &Rt,
     ) -> Rgb {
-        let (x, y) = (i % self.width, i / self.width);
-        let ray = |x: usize, y: usize| self.rays[y * self.width + x];
-        let Some(d) = ray(x, y) else { return [1.0; 3] };
-        // Central differences where both neighbours exist, one-sided at the border.
-        let diff = |a: Option<[f32; 3]>, b: Option<[f32; 3]>, scale: f32| match (a, b) {
-            (Some(a), Some(b)) => [
-                (b[0] - a[0]) * scale,
-                (b[1] - a[1]) * scale,
-                (b[2] - a[2]) * scale,
-            ],
-            _ => [0.0; 3],
+        let Some(d) = self.rays[i] else {
+            return [1.0; 3];
         };
-        let ddx = if x > 0 && x + 1 < self.width {
-            diff(ray(x - 1, y), ray(x + 1, y), 0.5)
-        } else if x + 1 < self.width {
-            diff(Some(d), ray(x + 1, y), 1.0)
-        } else {
-            diff(ray(x.saturating_sub(1), y), Some(d), 1.0)
-        };
-        let ddy = if y > 0 && y + 1 < self.height {
-            diff(ray(x, y - 1), ray(x, y + 1), 0.5)
-        } else if y + 1 < self.height {
-            diff(Some(d), ray(x, y + 1), 1.0)
-        } else {
-            diff(ray(x, y.saturating_sub(1)), Some(d), 1.0)
-        };
+        let [ddx, ddy] = self.footprint(i);
         let (mut o, mut d, mut ddx, mut ddy) = (cc.t, cc.rot(d), cc.rot(ddx), cc.rot(ddy));
         let decals = if dh.in_world {
             o = cw.apply(o);

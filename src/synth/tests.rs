@@ -531,3 +531,39 @@ fn marker_visibility() {
         );
     }
 }
+
+#[test]
+fn supersampling_converges_to_the_pixel_mean() {
+    /// The 3 × 3 render must be at least this much closer (mean absolute difference) to a
+    /// 6 × 6 reference than the point-sampled one is.
+    const MIN_GAIN: f64 = 2.0;
+    let mut cfg = SynthConfig::preset("urban").unwrap();
+    cfg.size = 160;
+    let mut frames = Vec::new();
+    for n in [1, 3, 6] {
+        cfg.subsamples = n;
+        let mut d = Drive::new(&cfg).unwrap();
+        let mut img = FrameImages::new(cfg.size).unwrap();
+        d.render(30, &mut img).unwrap();
+        frames.push(img);
+    }
+    let bytes = |m: &Mat| m.data_bytes().unwrap().to_vec();
+    let mad = |a: &[u8], b: &[u8]| {
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| f64::from(x.abs_diff(*y)))
+            .sum::<f64>()
+            / a.len() as f64
+    };
+    let [p1, p3, p6] = [0, 1, 2].map(|i| bytes(&frames[i].bgr));
+    // Depth and labels come from the centre ray, whatever the colour's sampling.
+    for f in &frames[1..] {
+        assert_eq!(bytes(&f.depth_mm), bytes(&frames[0].depth_mm));
+        assert_eq!(bytes(&f.labels), bytes(&frames[0].labels));
+    }
+    let (d1, d3) = (mad(&p1, &p6), mad(&p3, &p6));
+    assert!(
+        d1 > 0.0 && d3 * MIN_GAIN <= d1,
+        "mean abs difference to the 6 x 6 reference: point-sampled {d1:.2}, 3 x 3 {d3:.2}"
+    );
+}

@@ -189,7 +189,27 @@ pub struct FeaturesConfig {
     pub fast_threshold: u8,
     /// Keypoints nearer than this to a mask edge (level-0 px, × scale^octave) are dropped.
     pub edge_margin_px: f32,
+    /// Sub-pixel refinement of the cabin's keypoints: the most a corner may move, level
+    /// pixels (0 = off; `OrbOptions::subpixel_max_px`). See `Default` for the measured
+    /// defaults.
+    pub intra_subpixel_max_px: f32,
+    /// The same for the exterior's keypoints.
+    pub extra_subpixel_max_px: f32,
+    /// Level pixels mapped to level 0 through pixel centres and the level's true size
+    /// (`OrbOptions::pixel_centres`); off = x·s^l, as OpenCV ORB and ORB-SLAM.
+    pub pixel_centres: bool,
 }
+
+/// Default [`FeaturesConfig::intra_subpixel_max_px`]. Measured on the 15 480² drives of
+/// `scripts/slam-seeds` (anti-aliased renders, `can_speed`, session 14): with 1 px the cabin's
+/// rotation error is 0.19° mean (14 of 15 ≤ 0.3°) and its marker error 1.43 px; with 3 px
+/// 0.25° (10 of 15) and 1.90 px; unrefined 0.32° (12 of 15) and 1.47 px. Why the cabin
+/// prefers the tighter bound while the world prefers the wider one is not understood.
+pub const DEFAULT_INTRA_SUBPIXEL_MAX_PX: f32 = 1.0;
+/// Default [`FeaturesConfig::extra_subpixel_max_px`]. Same drives: world ATE mean / median /
+/// worst 0.25 / 0.19 / 0.61 % (13 of 15 ≤ 0.5 %) with 3 px, 0.62 / 0.21 / 4.32 % (12 of 15)
+/// with 1 px, 0.81 / 0.19 / 5.47 % (13 of 15) unrefined.
+pub const DEFAULT_EXTRA_SUBPIXEL_MAX_PX: f32 = 3.0;
 
 impl Default for FeaturesConfig {
     fn default() -> Self {
@@ -200,6 +220,9 @@ impl Default for FeaturesConfig {
             scale_factor: 1.2,
             fast_threshold: 20,
             edge_margin_px: 4.0,
+            intra_subpixel_max_px: DEFAULT_INTRA_SUBPIXEL_MAX_PX,
+            extra_subpixel_max_px: DEFAULT_EXTRA_SUBPIXEL_MAX_PX,
+            pixel_centres: true,
         }
     }
 }

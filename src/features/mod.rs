@@ -12,6 +12,7 @@ pub mod orb;
 mod pattern;
 mod pyramid;
 mod resize;
+mod subpixel;
 
 pub use matching::{DescriptorMatch, MatchOptions, Matcher};
 pub use orb::{OrbExtractor, OrbOptions};

@@ -26,6 +26,7 @@ use super::describe;
 use super::fast::{Fast, Plane};
 use super::grid::{self, Corner, LevelCands, Spreader};
 use super::pyramid::{self, Pyramid};
+use super::subpixel;
 use super::{FeatureExtractor, Features, Keypoint};
 use opencv::core::{self, Mat};
 use opencv::prelude::*;
@@ -63,6 +64,17 @@ pub struct OrbOptions {
     /// Features a grid cell may hold in the first round of the spreading; the cap doubles
     /// each round until the budget is met (1 = ORB-SLAM's one per cell first).
     pub cell_cap: u32,
+    /// Per context (0 = the first mask of `extract_contexts`, 1 = the second), refine each
+    /// kept corner to sub-pixel precision on its level (`features::subpixel`, Förstner's
+    /// operator), moving it by at most this many level pixels per axis; 0 = off, FAST's
+    /// integer position, as OpenCV ORB and ORB-SLAM.
+    pub subpixel_max_px: [f32; 2],
+    /// Map a level's pixel to level 0 through the pixel centres and the level's true size,
+    /// (x + ½)·cols / cols_l − ½, as the pyramid's resize samples them; off = x·s^l, as
+    /// OpenCV ORB and ORB-SLAM, which puts a level-l keypoint ½(s^l − 1) px up and left of
+    /// where the corner is (1.3 px at level 7), plus the rounding of the level's size (up
+    /// to 0.5 px at level 4 of a 480-pixel image).
+    pub pixel_centres: bool,
 }
 
 impl Default for OrbOptions {
@@ -75,6 +87,8 @@ impl Default for OrbOptions {
             cell_px: 32.0,
             oversample: DEFAULT_OVERSAMPLE,
             cell_cap: DEFAULT_CELL_CAP,
+            subpixel_max_px: [0.0; 2],
+            pixel_centres: false,
         }
     }
 }
@@ -98,6 +112,16 @@ impl OrbOptions {
             return Err(format!(
                 "features.orb.edge_margin_px = {}: expected 0..=64",
                 self.edge_margin_px
+            ));
+        }
+        let max = super::subpixel::MAX_OFFSET;
+        if let Some(m) = self
+            .subpixel_max_px
+            .iter()
+            .find(|m| !(**m >= 0.0 && **m <= max))
+        {
+            return Err(format!(
+                "features.orb.subpixel_max_px = {m}: expected 0 (off) ..= {max} level px"
             ));
         }
         if self.cell_px.is_nan() || self.cell_px < 4.0 {
@@ -326,6 +350,9 @@ impl OrbExtractor {
             let img = pyramid::plane(self.pyr.image(gray, l))?;
             let smooth = self.pyr.smoothed(l);
             let s = self.scales[l];
+            // The level's true scale per axis: its size is rounded (`Pyramid::build`), so
+            // a level-l pixel spans cols / cols_l level-0 pixels, not exactly s^l.
+            let (sx, sy) = (cols as f32 / img.cols as f32, rows as f32 / img.rows as f32);
             for c in &self.sel.chosen[first..] {
                 if usize::from(c.level) != l {
                     continue;
@@ -333,10 +360,24 @@ impl OrbExtractor {
                 let (x, y) = (usize::from(c.corner.x), usize::from(c.corner.y));
                 let (m01, m10) = describe::moments(img, &self.disc, x, y);
                 let angle = core::fast_atan2(m01 as f32, m10 as f32)?;
+                let max_px = self.opts.subpixel_max_px[usize::from(c.ctx)];
+                let (dx, dy) = if max_px > 0.0 {
+                    subpixel::offset(&img, x, y, max_px)
+                } else {
+                    (0.0, 0.0)
+                };
+                let (kx, ky) = if self.opts.pixel_centres {
+                    (
+                        (x as f32 + dx + 0.5) * sx - 0.5,
+                        (y as f32 + dy + 0.5) * sy - 0.5,
+                    )
+                } else {
+                    ((x as f32 + dx) * s, (y as f32 + dy) * s)
+                };
                 let o = &mut out[usize::from(c.ctx)];
                 o.keypoints.push(Keypoint {
-                    x: x as f32 * s,
-                    y: y as f32 * s,
+                    x: kx,
+                    y: ky,
                     octave: c.level,
                     angle,
                     response: f32::from(c.corner.score),

@@ -130,3 +130,132 @@ fn features_match_across_a_shift() {
         ms.len()
     );
 }
+
+/// A `size`² frame of random axis-aligned rectangles (the corners of the synthetic drives'
+/// textures), each pixel the area-weighted mean of what covers it (as a camera integrates
+/// light), everything moved by `shift` px.
+fn rect_frame(size: usize, shift: (f64, f64), zoom: f64, sides: (f64, f64), count: usize) -> Mat {
+    let c = size as f64 / 2.0;
+    let mut img = vec![128.0f64; size * size];
+    let mut seed = 12345u64;
+    let mut rnd = || {
+        seed = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (seed >> 11) as f64 / (1u64 << 53) as f64
+    };
+    // The share of pixel [i, i + 1) that [a, b) covers.
+    let cover = |i: usize, a: f64, b: f64| (b.min(i as f64 + 1.0) - a.max(i as f64)).max(0.0);
+    for _ in 0..count {
+        let (w, h) = (
+            sides.0 + (sides.1 - sides.0) * rnd(),
+            sides.0 + (sides.1 - sides.0) * rnd(),
+        );
+        let (w, h) = (w * zoom, h * zoom);
+        let (x0, y0) = (
+            c + zoom * (rnd() * size as f64 - c) + shift.0,
+            c + zoom * (rnd() * size as f64 - c) + shift.1,
+        );
+        let level = 255.0 * rnd();
+        let (x1, y1) = (x0 + w, y0 + h);
+        let xs = (x0.floor().max(0.0) as usize)..(x1.ceil().min(size as f64) as usize);
+        for y in (y0.floor().max(0.0) as usize)..(y1.ceil().min(size as f64) as usize) {
+            let cy = cover(y, y0, y1);
+            for x in xs.clone() {
+                let c = cy * cover(x, x0, x1);
+                let v = &mut img[y * size + x];
+                *v += c * (level - *v);
+            }
+        }
+    }
+    let bytes: Vec<u8> = img
+        .iter()
+        .map(|v| v.round().clamp(0.0, 255.0) as u8)
+        .collect();
+    Mat::new_rows_cols_with_data(size as i32, size as i32, &bytes)
+        .unwrap()
+        .try_clone()
+        .unwrap()
+}
+
+/// RMS error (level-0 px) of matched keypoints' displacement against a sub-pixel shift of
+/// the frame, with the given options.
+fn shift_error(
+    opts: &OrbOptions,
+    shift: (f64, f64),
+    zoom: f64,
+    sides: (f64, f64),
+    count: usize,
+) -> (f64, usize) {
+    let c = 240.0;
+    let (_, intra, _) = test_frame(480).unwrap();
+    let (gray, moved) = (
+        rect_frame(480, (0.0, 0.0), 1.0, sides, count),
+        rect_frame(480, shift, zoom, sides, count),
+    );
+    let mut ex = OrbExtractor::new(opts).unwrap();
+    let (mut a, mut b) = (Features::default(), Features::default());
+    ex.extract(&gray, &intra, 500, &mut a).unwrap();
+    ex.extract(&moved, &intra, 500, &mut b).unwrap();
+    let mut matcher = Matcher::new(MatchOptions::default());
+    let mut ms = Vec::new();
+    matcher.match_sets(&a.descriptors, &b.descriptors, &mut ms);
+    let (mut se, mut n) = (0.0, 0);
+    for m in &ms {
+        let (p, q) = (a.keypoints[m.query as usize], b.keypoints[m.train as usize]);
+        if p.octave != q.octave {
+            continue;
+        }
+        let (ex_, ey) = (
+            f64::from(q.x) - (c + zoom * (f64::from(p.x) - c) + shift.0),
+            f64::from(q.y) - (c + zoom * (f64::from(p.y) - c) + shift.1),
+        );
+        // A wrong match, not a localisation error.
+        if ex_.abs() > 3.0 || ey.abs() > 3.0 {
+            continue;
+        }
+        se += ex_ * ex_ + ey * ey;
+        n += 1;
+    }
+    ((se / n.max(1) as f64).sqrt(), n)
+}
+
+/// A frame moved by a fraction of a pixel: refined keypoints (`OrbOptions::subpixel_max_px`,
+/// `pixel_centres`) move with it; FAST's integer ones jump by whole level pixels. An
+/// out-of-range bound is refused.
+#[test]
+fn subpixel_keypoints_follow_a_subpixel_shift() {
+    let shift = (0.37, 0.61);
+    let refined = OrbOptions {
+        subpixel_max_px: [super::subpixel::MAX_OFFSET; 2],
+        pixel_centres: true,
+        ..OrbOptions::default()
+    };
+    let (sides, count) = ((10.0, 50.0), 300);
+    let off = shift_error(&OrbOptions::default(), shift, 1.0, sides, count);
+    let on = shift_error(&refined, shift, 1.0, sides, count);
+    let zoom_off = shift_error(&OrbOptions::default(), shift, 1.06, sides, count);
+    let zoom_on = shift_error(&refined, shift, 1.06, sides, count);
+    eprintln!("COARSE off {off:?} on {on:?}");
+    // Measured: 1.02 px with FAST's integer positions (±0.5 level px, 1.8 px at level 7),
+    // 0.33 px refined (342 matches each); with a 6 % zoom as well 1.07 / 0.48 px, and on
+    // rectangles of 3-12 px 0.98 / 0.68 px.
+    assert!(off.1 >= 200 && on.1 >= 200, "matches: {} / {}", off.1, on.1);
+    let bad = OrbOptions {
+        subpixel_max_px: [0.0, 4.0],
+        ..OrbOptions::default()
+    };
+    assert!(bad.validate().unwrap_err().contains("subpixel_max_px"));
+    assert!(
+        on.0 <= 0.5 && on.0 * 2.0 <= off.0,
+        "RMS displacement error {:.2} px refined, {:.2} px on the integer grid",
+        on.0,
+        off.0
+    );
+    assert!(
+        zoom_on.0 <= 0.6 && zoom_on.0 * 1.8 <= zoom_off.0,
+        "with a 6 % zoom: {:.2} px refined, {:.2} px on the integer grid",
+        zoom_on.0,
+        zoom_off.0
+    );
+}

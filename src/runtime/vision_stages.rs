@@ -279,6 +279,8 @@ impl FeaturesStage {
             scale_factor: f.scale_factor,
             fast_threshold: f.fast_threshold,
             edge_margin_px: f.edge_margin_px,
+            subpixel_max_px: [f.intra_subpixel_max_px, f.extra_subpixel_max_px],
+            pixel_centres: f.pixel_centres,
             ..OrbOptions::default()
         };
         opts.validate()

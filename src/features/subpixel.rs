@@ -24,6 +24,24 @@ const MIN_ROUNDNESS: f32 = 0.1;
 /// holds the corner's edges on all sides.
 pub(super) const MAX_OFFSET: f32 = 3.0;
 
+/// exp(k (p − q)²) at the window's positions p = −RADIUS..=RADIUS, by the recurrence
+/// w(p + 1) = w(p) · r(p), r(p + 1) = r(p) · exp(2k): three `exp` instead of one per position
+/// (the refinement's main cost).
+#[inline]
+fn gauss_row(k: f32, q: f32) -> [f32; SIDE] {
+    let p0 = -(RADIUS as f32) - q;
+    let mut w = (k * p0 * p0).exp();
+    let mut r = (k * (2.0 * p0 + 1.0)).exp();
+    let c = (2.0 * k).exp();
+    let mut out = [0f32; SIDE];
+    for o in out.iter_mut() {
+        *o = w;
+        w *= r;
+        r *= c;
+    }
+    out
+}
+
 /// The sub-pixel offset (dx, dy), level pixels, of the corner at integer (`x`, `y`) of
 /// `img`; (0, 0) where the window leaves the image, the gradients do not pin a point (an
 /// edge, a flat patch) or the point lies more than `max_offset` (≤ [`MAX_OFFSET`]) away on
@@ -53,13 +71,7 @@ pub(super) fn offset(img: &Plane<'_>, x: usize, y: usize, max_offset: f32) -> (f
     let k = -0.5 / (SIGMA * SIGMA);
     let (mut qx, mut qy) = (0f32, 0f32);
     for _ in 0..STEPS {
-        let mut wx = [0f32; SIDE];
-        let mut wy = [0f32; SIDE];
-        for i in 0..SIDE {
-            let p = i as f32 - RADIUS as f32;
-            wx[i] = (k * (p - qx) * (p - qx)).exp();
-            wy[i] = (k * (p - qy) * (p - qy)).exp();
-        }
+        let (wx, wy) = (gauss_row(k, qx), gauss_row(k, qy));
         let (mut a11, mut a12, mut a22, mut b1, mut b2) = (0f32, 0f32, 0f32, 0f32, 0f32);
         for (j, row) in g.iter().enumerate() {
             let py = j as f32 - RADIUS as f32;
@@ -124,6 +136,21 @@ mod tests {
             step: N,
             cols: N,
             rows: N,
+        }
+    }
+
+    #[test]
+    fn gauss_row_matches_exp() {
+        let k = -0.5 / (SIGMA * SIGMA);
+        for q in [0.0f32, 0.37, -1.8, 2.9] {
+            for (i, w) in gauss_row(k, q).iter().enumerate() {
+                let p = i as f32 - RADIUS as f32;
+                let e = (k * (p - q) * (p - q)).exp();
+                assert!(
+                    (w - e).abs() <= 1e-5 * e.max(1e-3),
+                    "q {q} p {p}: {w} vs {e}"
+                );
+            }
         }
     }
 

@@ -207,8 +207,9 @@ pub struct FeaturesConfig {
 /// prefers the tighter bound while the world prefers the wider one is not understood.
 pub const DEFAULT_INTRA_SUBPIXEL_MAX_PX: f32 = 1.0;
 /// Default [`FeaturesConfig::extra_subpixel_max_px`]. Same drives: world ATE mean / median /
-/// worst 0.25 / 0.19 / 0.61 % (13 of 15 ≤ 0.5 %) with 3 px, 0.62 / 0.21 / 4.32 % (12 of 15)
-/// with 1 px, 0.81 / 0.19 / 5.47 % (13 of 15) unrefined.
+/// worst 0.25 / 0.19 / 0.61 % (13 of 15 ≤ 0.5 %) with 3 px (0.24 / 0.17 / 0.61 %, 14 of 15,
+/// after `subpixel::gauss_row` changed the last bits of the weights), 0.62 / 0.21 / 4.32 %
+/// (12 of 15) with 1 px, 0.81 / 0.19 / 5.47 % (13 of 15) unrefined.
 pub const DEFAULT_EXTRA_SUBPIXEL_MAX_PX: f32 = 3.0;
 
 impl Default for FeaturesConfig {

@@ -47,8 +47,8 @@ fn gauss_row(k: f32, q: f32) -> [f32; SIDE] {
 /// edge, a flat patch) or the point lies more than `max_offset` (≤ [`MAX_OFFSET`]) away on
 /// an axis. FAST's maximum often lies a pixel or two inside the corner, so a small
 /// `max_offset` refuses many, and a corner refined in one frame but not in the next is
-/// worse than none (`subpixel_keypoints_follow_a_subpixel_shift`: 1.39 px RMS with 1 px,
-/// 0.33 px with 3, 1.02 px unrefined).
+/// worse than none (`subpixel_keypoints_follow_a_subpixel_shift`'s frame: 1.45 px RMS with
+/// 1 px, 0.34 px with 3, 1.03 px unrefined).
 pub(super) fn offset(img: &Plane<'_>, x: usize, y: usize, max_offset: f32) -> (f32, f32) {
     let max_offset = max_offset.min(MAX_OFFSET);
     // The gradients reach one pixel beyond the window.

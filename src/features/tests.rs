@@ -102,6 +102,23 @@ fn single_mask_trait_call_and_empty_masks() {
         .contains("CV_8UC1"));
 }
 
+/// Features of two frames under one mask (`budget` each) and their descriptor matches.
+fn extract_and_match(
+    opts: &OrbOptions,
+    a: &Mat,
+    b: &Mat,
+    mask: &Mat,
+    budget: usize,
+) -> (Features, Features, Vec<DescriptorMatch>) {
+    let mut ex = OrbExtractor::new(opts).unwrap();
+    let (mut fa, mut fb) = (Features::default(), Features::default());
+    ex.extract(a, mask, budget, &mut fa).unwrap();
+    ex.extract(b, mask, budget, &mut fb).unwrap();
+    let mut ms = Vec::new();
+    Matcher::new(MatchOptions::default()).match_sets(&fa.descriptors, &fb.descriptors, &mut ms);
+    (fa, fb, ms)
+}
+
 #[test]
 fn features_match_across_a_shift() {
     let (gray, intra, _) = test_frame(320).unwrap();
@@ -109,13 +126,7 @@ fn features_match_across_a_shift() {
     let m = Mat::from_slice_2d(&[[1.0f64, 0.0, 5.0], [0.0, 1.0, 3.0]]).unwrap();
     let mut moved = Mat::default();
     opencv::imgproc::warp_affine_def(&gray, &mut moved, &m, gray.size().unwrap()).unwrap();
-    let mut ex = OrbExtractor::new(&OrbOptions::default()).unwrap();
-    let (mut a, mut b) = (Features::default(), Features::default());
-    ex.extract(&gray, &intra, 300, &mut a).unwrap();
-    ex.extract(&moved, &intra, 300, &mut b).unwrap();
-    let mut matcher = Matcher::new(MatchOptions::default());
-    let mut ms = Vec::new();
-    matcher.match_sets(&a.descriptors, &b.descriptors, &mut ms);
+    let (a, b, ms) = extract_and_match(&OrbOptions::default(), &gray, &moved, &intra, 300);
     assert!(ms.len() > 100, "{} matches", ms.len());
     let good = ms
         .iter()
@@ -131,32 +142,28 @@ fn features_match_across_a_shift() {
     );
 }
 
-/// A `size`² frame of random axis-aligned rectangles (the corners of the synthetic drives'
-/// textures), each pixel the area-weighted mean of what covers it (as a camera integrates
-/// light), everything moved by `shift` px.
-fn rect_frame(size: usize, shift: (f64, f64), zoom: f64, sides: (f64, f64), count: usize) -> Mat {
+/// Side of the sub-pixel test frames, pixels.
+const RECT_FRAME_PX: usize = 480;
+
+/// A [`RECT_FRAME_PX`]² frame of 300 random axis-aligned rectangles of 10–50 px (the
+/// corners of the synthetic drives' textures), each pixel the area-weighted mean of what
+/// covers it (as a camera integrates light), zoomed by `zoom` about the centre and moved by
+/// `shift` px.
+fn rect_frame(shift: (f64, f64), zoom: f64) -> Mat {
+    let size = RECT_FRAME_PX;
     let c = size as f64 / 2.0;
     let mut img = vec![128.0f64; size * size];
-    let mut seed = 12345u64;
-    let mut rnd = || {
-        seed = seed
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        (seed >> 11) as f64 / (1u64 << 53) as f64
-    };
+    let mut rng = crate::synth::rng::SplitMix64::new(12345);
     // The share of pixel [i, i + 1) that [a, b) covers.
     let cover = |i: usize, a: f64, b: f64| (b.min(i as f64 + 1.0) - a.max(i as f64)).max(0.0);
-    for _ in 0..count {
-        let (w, h) = (
-            sides.0 + (sides.1 - sides.0) * rnd(),
-            sides.0 + (sides.1 - sides.0) * rnd(),
-        );
+    for _ in 0..300 {
+        let (w, h) = (rng.range(10.0, 50.0), rng.range(10.0, 50.0));
         let (w, h) = (w * zoom, h * zoom);
         let (x0, y0) = (
-            c + zoom * (rnd() * size as f64 - c) + shift.0,
-            c + zoom * (rnd() * size as f64 - c) + shift.1,
+            c + zoom * (rng.range(0.0, size as f64) - c) + shift.0,
+            c + zoom * (rng.range(0.0, size as f64) - c) + shift.1,
         );
-        let level = 255.0 * rnd();
+        let level = rng.range(0.0, 255.0);
         let (x1, y1) = (x0 + w, y0 + h);
         let xs = (x0.floor().max(0.0) as usize)..(x1.ceil().min(size as f64) as usize);
         for y in (y0.floor().max(0.0) as usize)..(y1.ceil().min(size as f64) as usize) {
@@ -180,26 +187,11 @@ fn rect_frame(size: usize, shift: (f64, f64), zoom: f64, sides: (f64, f64), coun
 
 /// RMS error (level-0 px) of matched keypoints' displacement against a sub-pixel shift of
 /// the frame, with the given options.
-fn shift_error(
-    opts: &OrbOptions,
-    shift: (f64, f64),
-    zoom: f64,
-    sides: (f64, f64),
-    count: usize,
-) -> (f64, usize) {
-    let c = 240.0;
-    let (_, intra, _) = test_frame(480).unwrap();
-    let (gray, moved) = (
-        rect_frame(480, (0.0, 0.0), 1.0, sides, count),
-        rect_frame(480, shift, zoom, sides, count),
-    );
-    let mut ex = OrbExtractor::new(opts).unwrap();
-    let (mut a, mut b) = (Features::default(), Features::default());
-    ex.extract(&gray, &intra, 500, &mut a).unwrap();
-    ex.extract(&moved, &intra, 500, &mut b).unwrap();
-    let mut matcher = Matcher::new(MatchOptions::default());
-    let mut ms = Vec::new();
-    matcher.match_sets(&a.descriptors, &b.descriptors, &mut ms);
+fn shift_error(opts: &OrbOptions, shift: (f64, f64), zoom: f64) -> (f64, usize) {
+    let c = RECT_FRAME_PX as f64 / 2.0;
+    let (_, intra, _) = test_frame(RECT_FRAME_PX as i32).unwrap();
+    let (gray, moved) = (rect_frame((0.0, 0.0), 1.0), rect_frame(shift, zoom));
+    let (a, b, ms) = extract_and_match(opts, &gray, &moved, &intra, 500);
     let (mut se, mut n) = (0.0, 0);
     for m in &ms {
         let (p, q) = (a.keypoints[m.query as usize], b.keypoints[m.train as usize]);
@@ -231,15 +223,12 @@ fn subpixel_keypoints_follow_a_subpixel_shift() {
         pixel_centres: true,
         ..OrbOptions::default()
     };
-    let (sides, count) = ((10.0, 50.0), 300);
-    let off = shift_error(&OrbOptions::default(), shift, 1.0, sides, count);
-    let on = shift_error(&refined, shift, 1.0, sides, count);
-    let zoom_off = shift_error(&OrbOptions::default(), shift, 1.06, sides, count);
-    let zoom_on = shift_error(&refined, shift, 1.06, sides, count);
-    eprintln!("COARSE off {off:?} on {on:?}");
-    // Measured: 1.02 px with FAST's integer positions (±0.5 level px, 1.8 px at level 7),
-    // 0.33 px refined (342 matches each); with a 6 % zoom as well 1.07 / 0.48 px, and on
-    // rectangles of 3-12 px 0.98 / 0.68 px.
+    let off = shift_error(&OrbOptions::default(), shift, 1.0);
+    let on = shift_error(&refined, shift, 1.0);
+    let zoom_off = shift_error(&OrbOptions::default(), shift, 1.06);
+    let zoom_on = shift_error(&refined, shift, 1.06);
+    // Measured: 1.03 px with FAST's integer positions (±0.5 level px, 1.8 px at level 7),
+    // 0.34 px refined (362 / 360 matches); with a 6 % zoom as well 1.10 / 0.45 px.
     assert!(off.1 >= 200 && on.1 >= 200, "matches: {} / {}", off.1, on.1);
     let bad = OrbOptions {
         subpixel_max_px: [0.0, 4.0],

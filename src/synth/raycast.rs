@@ -119,11 +119,11 @@ const DECAL_SUBSAMPLES: usize = 4;
 /// With point sampling (1, the renders before session 14) the image is the same for any
 /// position of an edge within a pixel, and no feature detector can place a corner better
 /// than the pixel grid: keypoints matched against their map points were off by about one
-/// level pixel RMS, 2.5 times the grid's own ±0.5 px, and sub-pixel refinement made SLAM
-/// worse (15 480² drives, `can_speed`: world ATE mean 0.72 → 1.17 %). On 2 × 2 renders the
-/// same tracker, unrefined, gave world ATE mean 0.81 %, median 0.19 % (0.29 % on point-
-/// sampled ones), and the cabin's map within 15 frames on 15 of 15 drives (11 of 15).
-/// Rendering costs about 3 times as long (60 480² frames: 3.7 → 11.2 s here).
+/// level pixel RMS, 2.5 times the 0.41 px the pixel grid alone gives, and sub-pixel
+/// refinement made SLAM worse (15 480² drives, `can_speed`: world ATE mean 0.72 → 1.17 %).
+/// On 2 × 2 renders the same tracker, unrefined, gave world ATE mean 0.81 %, median 0.19 %
+/// (0.29 % on point-sampled ones), and the cabin's map within 15 frames on 15 of 15 drives
+/// (11 of 15). Rendering costs about 3 times as long (60 480² frames: 3.7 → 11.2 s here).
 pub const PIXEL_SUBSAMPLES: usize = 2;
 
 /// The `n` × `n` rays through the centres of a pixel's sub-pixels: `d` is the pixel's

@@ -437,6 +437,12 @@ impl Config {
                     "slam.{name}.triangulation_min_parallax_deg = {d} must be in [0, 90)"
                 ));
             }
+            let f = b.final_pose_refinement_s;
+            if !(f.is_finite() && f >= 0.0) {
+                return Err(format!(
+                    "slam.{name}.final_pose_refinement_s = {f} must be ≥ 0 (0 = off)"
+                ));
+            }
         }
         self.models
             .validate()

@@ -5,6 +5,7 @@
 //! State machine: NotInitialised → (two-view init) → Ok ⇄ Lost → relocalised (Ok) or, after
 //! `new_map_after_s` lost, a new map (map id + 1, NotInitialised).
 
+use super::final_trajectory::FinalTrajectory;
 use super::frame::{Frame, ScalePyramid};
 use super::initializer::{initialize, motion_heading_deg, refine, InitConfig};
 use super::local_mapping::{LocalMapper, LocalMappingConfig, TriangulationLimits};
@@ -63,7 +64,7 @@ pub struct SlamBranch {
     /// Frame index of the last CAN scale check.
     pub(super) last_can_check: u64,
     /// Every tracked frame anchored on its reference keyframe, for the final-map trajectory.
-    pub(super) final_traj: super::final_trajectory::FinalTrajectory,
+    pub(super) final_traj: FinalTrajectory,
     /// `rotation_only_before_init`: the rotation chain before the map exists.
     pub(super) chain: Option<RotationChain>,
     /// Whether the current frame got a rotation-only pose (in `cur.tcw`).
@@ -127,6 +128,10 @@ impl SlamBranch {
             ),
             _ => None,
         };
+        let mut final_traj = FinalTrajectory::default();
+        if cfg.final_pose_refinement_s > 0.0 {
+            final_traj.enable_refinement(&camera, &pyramid, cfg.final_pose_refinement_s);
+        }
         SlamBranch {
             name: name.to_string(),
             context,
@@ -156,7 +161,7 @@ impl SlamBranch {
             marker_scale,
             marker_fit: None,
             last_can_check: 0,
-            final_traj: Default::default(),
+            final_traj,
             chain: None,
             rot_only_frame: false,
             rot_scratch: Default::default(),
@@ -588,7 +593,7 @@ impl Tracker for SlamBranch {
         self.fill_output(out, reported);
         if self.state == TrackingState::Ok {
             self.final_traj
-                .record(t_ns, &self.map, &self.cur.tcw, self.ref_kf);
+                .record_frame(&self.map, &self.cur, self.ref_kf);
         }
         self.observe_marker(gray);
         std::mem::swap(&mut self.cur, &mut self.last);

@@ -140,6 +140,15 @@ pub struct BranchConfig {
     pub aruco_id: Option<i32>,
     /// `metric_scale = "aruco"`: edge of the marker's black square, metres (required).
     pub aruco_side_m: f64,
+    /// Seconds after which a tracked frame's pose on the final map (`intra.tum` /
+    /// `extra.tum`) is re-solved against the current positions of the map points it tracked,
+    /// instead of only following its reference keyframe (`final_trajectory`; also when its
+    /// map is resolved earlier: a new map, a CAN scale correction, the end of the run). 0 =
+    /// off, ORB-SLAM3's keyframe-relative poses. The online poses (what the overlays were
+    /// drawn with) are unchanged. Memory: 16 bytes per inlier of every frame within the
+    /// delay (3 s at 30 FPS and 300 inliers: 0.4 MB); about 0.1 ms a frame. Off in
+    /// [`BranchConfig::default`]; the cabin's 3 s is measured in `for_context`.
+    pub final_pose_refinement_s: f64,
     /// Self-check (item 8).
     pub self_check: SelfCheckConfig,
 }
@@ -184,6 +193,7 @@ impl Default for BranchConfig {
             aruco_dictionary: "DICT_4X4_50".to_string(),
             aruco_id: None,
             aruco_side_m: 0.0,
+            final_pose_refinement_s: 0.0,
             self_check: SelfCheckConfig::default(),
         }
     }
@@ -303,6 +313,20 @@ impl BranchConfig {
         /// behaviour (not measured with the option): a car's first motion is a translation,
         /// which the rotation-only model rejects by its reprojection check.
         const INTRA_ROTATION_ONLY_BEFORE_INIT: bool = true;
+        /// Cabin branch: each frame's final-map pose re-solved against its points 3 s after
+        /// it was tracked (`final_pose_refinement_s`). The cabin's first 1–3 s are tracked
+        /// against a young map (two keyframes until the head has moved 1 % of the cabin's
+        /// depth): against the mature map's frames, their marker error at 1408 px was 2–4 px
+        /// where later frames had 0.3–1 px (seed-1 urban: frames 6–42 0.3–0.76° off in
+        /// rotation), and a keyframe-relative pose keeps that error. Measured on the 15 480²
+        /// drives (`scripts/slam-seeds`, `can_speed`): cabin rotation mean 0.19 → 0.09°,
+        /// worst 0.56 → 0.15° (≤ 0.3° on 14 → 15), marker error mean 1.43 → 0.99 px, median
+        /// 1.23 → 0.81 px, worst 3.73 → 2.23 px (better on 13 of 15; seed-2 urban 0.52 →
+        /// 0.68 px, seed-5 garage 1.68 → 2.02 px); the same as re-solving only at the end of
+        /// these 10 s drives. The world keeps it off: neutral there (with `can_speed` ATE
+        /// unchanged, marker error 3.90 → 3.87 px; without scale ATE mean 1.36 → 1.37 %,
+        /// median 0.62 → 0.64 %), as its error is the scale's drift.
+        const INTRA_FINAL_POSE_REFINEMENT_S: f64 = 3.0;
         let base = BranchConfig {
             init_min_parallax_deg: INIT_PARALLAX_DEG,
             init_try_other_model: true,
@@ -313,6 +337,7 @@ impl BranchConfig {
                 rotation_only_before_init: INTRA_ROTATION_ONLY_BEFORE_INIT,
                 init_h_ambiguity_ratio: INTRA_H_AMBIGUITY_RATIO,
                 keyframe_min_baseline_ratio: INTRA_KEYFRAME_MIN_BASELINE_RATIO,
+                final_pose_refinement_s: INTRA_FINAL_POSE_REFINEMENT_S,
                 ..base
             },
             Context::Extra => BranchConfig {

@@ -5,10 +5,25 @@
 //! shortly after initialisation, on a two-keyframe map, so gets the benefit of the map the
 //! branch built afterwards; the pose the renderer used at the frame's time is the online one
 //! (`TrackOutput::pose`, written to `intra.online.tum` / `extra.online.tum`).
+//!
+//! Beyond ORB-SLAM3, a frame's pose can also be re-solved against the final positions of
+//! the map points it tracked ([`FinalTrajectory::enable_refinement`]): a keyframe-relative
+//! pose carries the error of the young map the frame was tracked against, which later
+//! bundle adjustments move the points away from. Each frame keeps its inlier observations
+//! (map point, pixel, level; 16 bytes each) until it is refined, `delay_s` after it was
+//! tracked or when its map is resolved, whichever comes first, so the memory is bounded by
+//! the delay. Measured on the cabin: see `BranchConfig::final_pose_refinement_s`.
 
-use super::map::{KfId, Map};
-use crate::geometry::{Pose, Trajectory};
-use nalgebra::Isometry3;
+use super::frame::{Frame, ScalePyramid};
+use super::map::{KfId, Map, MpId};
+use super::optimizer::{optimize_pose, PoseObs};
+use crate::geometry::{Camera, Pose, Trajectory};
+use nalgebra::{Isometry3, Point2};
+use std::collections::VecDeque;
+
+/// Least surviving map points (and inliers after the re-solve) to refine a frame, as the
+/// tracker's own least inliers (ORB-SLAM: 30).
+const REFINE_MIN_POINTS: usize = 30;
 
 /// Where one tracked frame is anchored.
 #[derive(Clone, Copy, Debug)]
@@ -31,6 +46,26 @@ struct Record {
     anchor: Anchor,
     /// The pose computed at the frame's time (camera→frame), the fallback.
     online: Pose,
+    /// Its observations: `count` of them from the global observation index `first`.
+    first: u64,
+    count: u32,
+}
+
+/// One inlier observation of a tracked frame, kept until the frame is refined.
+#[derive(Clone, Copy, Debug)]
+struct Obs {
+    mp: MpId,
+    x: f32,
+    y: f32,
+    octave: u8,
+}
+
+/// What re-solving a frame needs.
+#[derive(Clone, Debug)]
+struct Refinement {
+    camera: Camera,
+    pyramid: ScalePyramid,
+    delay_ns: i64,
 }
 
 /// Per-frame anchors of one branch's trajectory (one small record per tracked frame).
@@ -39,9 +74,39 @@ pub struct FinalTrajectory {
     records: Vec<Record>,
     /// Records before this index are resolved (they belong to maps already replaced).
     resolved_upto: usize,
+    /// Records before this index hold no observations any more (refined, or resolved).
+    refined_upto: usize,
+    /// Observations of the records from `refined_upto` on; `obs[0]` has global index
+    /// `obs_base`.
+    obs: VecDeque<Obs>,
+    obs_base: u64,
+    refinement: Option<Refinement>,
+    scratch: Vec<PoseObs>,
+    outlier: Vec<bool>,
+    refined: u64,
 }
 
 impl FinalTrajectory {
+    /// Re-solve each frame's pose against its map points' positions `delay_s` after it was
+    /// tracked, or when its map is resolved if that comes first (module doc).
+    pub fn enable_refinement(&mut self, camera: &Camera, pyramid: &ScalePyramid, delay_s: f64) {
+        self.refinement = Some(Refinement {
+            camera: camera.clone(),
+            pyramid: pyramid.clone(),
+            delay_ns: (delay_s.max(0.0) * 1e9) as i64,
+        });
+    }
+
+    /// Frames whose pose was re-solved so far.
+    pub fn refined(&self) -> u64 {
+        self.refined
+    }
+
+    /// Observations held for frames not yet refined (bounded by the refinement's delay).
+    pub fn pending_observations(&self) -> usize {
+        self.obs.len()
+    }
+
     /// Records a frame tracked at `t_ns` with pose `tcw` on `map`, against its reference
     /// keyframe `ref_kf` (the online pose alone when there is none).
     pub fn record(&mut self, t_ns: i64, map: &Map, tcw: &Isometry3<f64>, ref_kf: Option<KfId>) {
@@ -58,12 +123,119 @@ impl FinalTrajectory {
             t_ns,
             anchor,
             online,
+            first: self.obs_base + self.obs.len() as u64,
+            count: 0,
         });
     }
 
+    /// [`FinalTrajectory::record`] of a tracked `frame` with, when refinement is on, its
+    /// inlier observations; then refines the frames older than the refinement's delay.
+    pub fn record_frame(&mut self, map: &Map, frame: &Frame, ref_kf: Option<KfId>) {
+        self.record(frame.t_ns, map, &frame.tcw, ref_kf);
+        let Some(delay_ns) = self.refinement.as_ref().map(|r| r.delay_ns) else {
+            return;
+        };
+        let mut count = 0u32;
+        for ((mp, out), kp) in frame
+            .points
+            .iter()
+            .zip(&frame.outlier)
+            .zip(&frame.keypoints)
+        {
+            let (Some(mp), false) = (mp, *out) else {
+                continue;
+            };
+            self.obs.push_back(Obs {
+                mp: *mp,
+                x: kp.x,
+                y: kp.y,
+                octave: kp.octave,
+            });
+            count += 1;
+        }
+        if let Some(r) = self.records.last_mut() {
+            r.count = count;
+        }
+        self.refine_until(map, frame.t_ns.saturating_sub(delay_ns));
+    }
+
+    /// Refines the records tracked at or before `t_ns` not refined yet, and frees their
+    /// observations.
+    fn refine_until(&mut self, map: &Map, t_ns: i64) {
+        while let Some(r) = self.records.get(self.refined_upto) {
+            if r.t_ns > t_ns {
+                break;
+            }
+            self.refine_record(map, self.refined_upto);
+            let r = self.records[self.refined_upto];
+            let end = (r.first + r.count as u64).saturating_sub(self.obs_base) as usize;
+            self.obs.drain(..end.min(self.obs.len()));
+            self.obs_base = self.obs_base.max(r.first + r.count as u64);
+            self.refined_upto += 1;
+        }
+    }
+
+    /// Re-solves record `i`'s pose against `map`'s points, starting from its
+    /// keyframe-relative pose; kept as it is when too few of its points survive or the
+    /// solve keeps too few inliers.
+    fn refine_record(&mut self, map: &Map, i: usize) {
+        let Some(ref_) = self.refinement.as_ref() else {
+            return;
+        };
+        let r = self.records[i];
+        let Anchor::Keyframe {
+            kf,
+            t_c_kf,
+            scale_at,
+        } = r.anchor
+        else {
+            return;
+        };
+        if r.count == 0 || !(scale_at > 0.0 && map.scale_applied > 0.0) {
+            return;
+        }
+        let Some(kf_tcw) = map.final_tcw(kf) else {
+            return;
+        };
+        let start = r.first.saturating_sub(self.obs_base) as usize;
+        let end = (start + r.count as usize).min(self.obs.len());
+        self.scratch.clear();
+        for o in self.obs.range(start.min(end)..end) {
+            if let Some(p) = map.points.get(&o.mp) {
+                self.scratch.push(PoseObs {
+                    point: p.pos,
+                    px: Point2::new(o.x as f64, o.y as f64),
+                    inv_sigma2: ref_.pyramid.inv_sigma2(o.octave),
+                });
+            }
+        }
+        // Most of its points culled: the frame's view is no longer in the map.
+        if self.scratch.len() < REFINE_MIN_POINTS || 2 * self.scratch.len() < r.count as usize {
+            return;
+        }
+        let mut rel = t_c_kf;
+        rel.translation.vector *= map.scale_applied / scale_at;
+        let mut tcw = rel * kf_tcw;
+        self.outlier.clear();
+        self.outlier.resize(self.scratch.len(), false);
+        let inliers = optimize_pose(&ref_.camera, &mut tcw, &self.scratch, &mut self.outlier);
+        let finite = tcw.translation.vector.iter().all(|v| v.is_finite())
+            && tcw.rotation.coords.iter().all(|v| v.is_finite());
+        if inliers >= REFINE_MIN_POINTS && finite {
+            self.records[i].anchor = Anchor::Keyframe {
+                kf,
+                t_c_kf: tcw * kf_tcw.inverse(),
+                scale_at: map.scale_applied,
+            };
+            self.refined += 1;
+        }
+    }
+
     /// Re-expresses every frame recorded since the last call on `map`'s keyframes as they
-    /// are now. Call it before the map is replaced and when the run ends.
+    /// are now (refining first those not refined yet). Call it before the map is replaced
+    /// and when the run ends.
     pub fn resolve(&mut self, map: &Map) {
+        self.refine_until(map, i64::MAX);
         for r in &mut self.records[self.resolved_upto..] {
             let Anchor::Keyframe {
                 kf,
@@ -184,5 +356,123 @@ mod tests {
         assert_eq!(t.len(), 2);
         assert_eq!(t.poses[0], tcw.inverse());
         assert_eq!(t.poses[1], tcw.inverse());
+    }
+
+    /// A keyframe at the origin seeing `n` points at 1–3 m, a camera, and a frame at
+    /// `truth` that sees every point at its exact projection.
+    fn scene(n: usize, truth: &Isometry3<f64>) -> (Map, Camera, Frame, Vec<MpId>) {
+        let camera = Camera::pinhole(480, 480, 240.0, 240.0, 239.5, 239.5);
+        let pts: Vec<Vector3<f64>> = (0..n)
+            .map(|i| {
+                let (u, v) = ((i % 8) as f64 / 7.0 - 0.5, (i / 8) as f64 / 7.0 - 0.5);
+                let z = 1.0 + 2.0 * ((i * 7) % 11) as f64 / 10.0;
+                Vector3::new(u * z, v * z, z)
+            })
+            .collect();
+        let project = |tcw: &Isometry3<f64>| -> Vec<crate::features::Keypoint> {
+            pts.iter()
+                .map(|p| {
+                    let px = camera.project(&(tcw * nalgebra::Point3::from(*p)).coords);
+                    let px = px.expect("in front of the camera by construction");
+                    crate::features::Keypoint {
+                        x: px.x as f32,
+                        y: px.y as f32,
+                        ..Default::default()
+                    }
+                })
+                .collect()
+        };
+        let kf_frame = Frame {
+            keypoints: project(&Isometry3::identity()),
+            descriptors: vec![[0u8; crate::features::DESCRIPTOR_BYTES]; n],
+            ..Frame::default()
+        };
+        let mut map = Map::new(0);
+        let kf = map.add_keyframe(&kf_frame);
+        let ids: Vec<MpId> = pts
+            .iter()
+            .enumerate()
+            .filter_map(|(i, p)| map.add_point(*p, kf, i as u32))
+            .collect();
+        let frame = Frame {
+            t_ns: 1,
+            keypoints: project(truth),
+            points: ids.iter().map(|&id| Some(id)).collect(),
+            outlier: vec![false; n],
+            tcw: *truth,
+            ..Frame::default()
+        };
+        (map, camera, frame, ids)
+    }
+
+    #[test]
+    fn a_refined_frame_lands_on_its_points_final_positions() {
+        let truth = pose(0.04, 0.05);
+        let (map, camera, mut frame, ids) = scene(64, &truth);
+        // Tracked against a younger map: its pose came out 0.5° and 1 cm off.
+        frame.tcw = pose(0.05, 0.05 + 0.5f64.to_radians());
+        let pyramid = ScalePyramid::new(1.2, 8);
+        let kf = Some(map.keyframes.keys().next().copied().unwrap_or_default());
+        let mut plain = FinalTrajectory::default();
+        plain.record_frame(&map, &frame, kf);
+        let mut refined = FinalTrajectory::default();
+        refined.enable_refinement(&camera, &pyramid, 3.0);
+        refined.record_frame(&map, &frame, kf);
+        // Held until the delay, or the resolve.
+        assert_eq!(refined.pending_observations(), ids.len());
+        plain.resolve(&map);
+        refined.resolve(&map);
+        assert_eq!(refined.pending_observations(), 0);
+        assert_eq!(refined.refined(), 1);
+        let want = truth.inverse();
+        let got = refined.trajectory().poses[0];
+        assert!((got.translation.vector - want.translation.vector).norm() < 1e-6);
+        assert!(got.rotation.angle_to(&want.rotation) < 1e-6);
+        let kept = plain.trajectory().poses[0];
+        assert!(kept.rotation.angle_to(&want.rotation) > 0.4f64.to_radians());
+    }
+
+    #[test]
+    fn a_frame_whose_points_were_culled_keeps_its_keyframe_pose() {
+        let truth = pose(0.04, 0.05);
+        let (mut map, camera, mut frame, ids) = scene(64, &truth);
+        frame.tcw = pose(0.05, 0.06);
+        let recorded = frame.tcw.inverse();
+        let kf = map.keyframes.keys().next().copied();
+        let mut ft = FinalTrajectory::default();
+        ft.enable_refinement(&camera, &ScalePyramid::new(1.2, 8), 3.0);
+        ft.record_frame(&map, &frame, kf);
+        // More than half of its points gone: the frame's view is no longer in the map.
+        for id in &ids[..40] {
+            map.erase_point(*id);
+        }
+        ft.resolve(&map);
+        assert_eq!(ft.refined(), 0);
+        let got = ft.trajectory().poses[0];
+        assert!(got.rotation.angle_to(&recorded.rotation) < 1e-12);
+    }
+
+    #[test]
+    fn observations_are_held_only_for_the_delay() {
+        let truth = pose(0.04, 0.05);
+        let (map, camera, mut frame, ids) = scene(64, &truth);
+        let kf = map.keyframes.keys().next().copied();
+        let mut ft = FinalTrajectory::default();
+        // 0.1 s at 30 FPS: the frame itself and the three before it.
+        ft.enable_refinement(&camera, &ScalePyramid::new(1.2, 8), 0.1);
+        let mut most = 0;
+        for k in 0..30i64 {
+            frame.t_ns = k * 33_333_333;
+            ft.record_frame(&map, &frame, kf);
+            most = most.max(ft.pending_observations());
+        }
+        assert_eq!(most, 4 * ids.len());
+        assert_eq!(ft.refined(), 26);
+        ft.resolve(&map);
+        assert_eq!(ft.refined(), 30);
+        assert_eq!(ft.pending_observations(), 0);
+        for p in &ft.trajectory().poses {
+            assert!(p.rotation.angle_to(&truth.inverse().rotation) < 1e-6);
+        }
     }
 }

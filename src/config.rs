@@ -485,6 +485,13 @@ mod tests {
     fn bad_value_is_named() {
         let e = Config::parse("[runtime]\nqueue_capacity = 0\n", "x.toml").unwrap_err();
         assert!(e.msg.contains("runtime.queue_capacity"), "{e}");
+        let e = Config::parse("[slam.intra]\nfinal_pose_refinement_s = -1.0\n", "x").unwrap_err();
+        assert!(e.msg.contains("slam.intra.final_pose_refinement_s"), "{e}");
+        let c = Config::parse("[slam.intra]\nfinal_pose_refinement_s = 0.0\n", "x")
+            .expect("0 turns the refinement off");
+        assert_eq!(c.slam.intra.final_pose_refinement_s, 0.0);
+        assert_eq!(Config::default().slam.intra.final_pose_refinement_s, 3.0);
+        assert_eq!(Config::default().slam.extra.final_pose_refinement_s, 0.0);
         let e = Config::parse("[slam.extra]\ntriangulation_min_parallax_deg = 95.0\n", "x")
             .unwrap_err();
         assert!(

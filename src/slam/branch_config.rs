@@ -321,9 +321,10 @@ impl BranchConfig {
         /// rotation), and a keyframe-relative pose keeps that error. Measured on the 15 480²
         /// drives (`scripts/slam-seeds`, `can_speed`): cabin rotation mean 0.19 → 0.09°,
         /// worst 0.56 → 0.15° (≤ 0.3° on 14 → 15), marker error mean 1.43 → 0.99 px, median
-        /// 1.23 → 0.81 px, worst 3.73 → 2.23 px (better on 13 of 15; seed-2 urban 0.52 →
-        /// 0.68 px, seed-5 garage 1.68 → 2.02 px); the same as re-solving only at the end of
-        /// these 10 s drives. The world keeps it off: neutral there (with `can_speed` ATE
+        /// 1.23 → 0.81 px, worst 3.73 → 2.23 px (better on 11 of 15; worse on seed-2 urban
+        /// 0.52 → 0.68 px, seed-2 garage 0.68 → 0.76 px, seed-4 garage 1.06 → 1.08 px,
+        /// seed-5 garage 1.68 → 2.02 px); re-solving only at the end of these 10 s drives
+        /// gave the same rotation and a mean marker error of 0.99 px too. The world keeps it off: neutral there (with `can_speed` ATE
         /// unchanged, marker error 3.90 → 3.87 px; without scale ATE mean 1.36 → 1.37 %,
         /// median 0.62 → 0.64 %), as its error is the scale's drift.
         const INTRA_FINAL_POSE_REFINEMENT_S: f64 = 3.0;

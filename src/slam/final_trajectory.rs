@@ -39,6 +39,30 @@ enum Anchor {
     Resolved(Pose),
 }
 
+impl Anchor {
+    /// A keyframe anchor on `map` as it is now: the keyframe, its world→camera pose, and
+    /// the frame's world→camera pose re-expressed on it (the relative translation scaled by
+    /// every rescale since the frame was recorded). `None` for a resolved anchor, a
+    /// keyframe `map` cannot place, or an unusable scale.
+    fn on_map(&self, map: &Map) -> Option<(KfId, Isometry3<f64>, Isometry3<f64>)> {
+        let Anchor::Keyframe {
+            kf,
+            t_c_kf,
+            scale_at,
+        } = *self
+        else {
+            return None;
+        };
+        if !(scale_at > 0.0 && map.scale_applied > 0.0) {
+            return None;
+        }
+        let kf_tcw = map.final_tcw(kf)?;
+        let mut rel = t_c_kf;
+        rel.translation.vector *= map.scale_applied / scale_at;
+        Some((kf, kf_tcw, rel * kf_tcw))
+    }
+}
+
 /// One tracked frame.
 #[derive(Clone, Copy, Debug)]
 struct Record {
@@ -183,18 +207,10 @@ impl FinalTrajectory {
             return;
         };
         let r = self.records[i];
-        let Anchor::Keyframe {
-            kf,
-            t_c_kf,
-            scale_at,
-        } = r.anchor
-        else {
-            return;
-        };
-        if r.count == 0 || !(scale_at > 0.0 && map.scale_applied > 0.0) {
+        if r.count == 0 {
             return;
         }
-        let Some(kf_tcw) = map.final_tcw(kf) else {
+        let Some((kf, kf_tcw, mut tcw)) = r.anchor.on_map(map) else {
             return;
         };
         let start = r.first.saturating_sub(self.obs_base) as usize;
@@ -213,9 +229,6 @@ impl FinalTrajectory {
         if self.scratch.len() < REFINE_MIN_POINTS || 2 * self.scratch.len() < r.count as usize {
             return;
         }
-        let mut rel = t_c_kf;
-        rel.translation.vector *= map.scale_applied / scale_at;
-        let mut tcw = rel * kf_tcw;
         self.outlier.clear();
         self.outlier.resize(self.scratch.len(), false);
         let inliers = optimize_pose(&ref_.camera, &mut tcw, &self.scratch, &mut self.outlier);
@@ -237,22 +250,13 @@ impl FinalTrajectory {
     pub fn resolve(&mut self, map: &Map) {
         self.refine_until(map, i64::MAX);
         for r in &mut self.records[self.resolved_upto..] {
-            let Anchor::Keyframe {
-                kf,
-                t_c_kf,
-                scale_at,
-            } = r.anchor
-            else {
+            if let Anchor::Resolved(_) = r.anchor {
                 continue;
-            };
-            let pose = map
-                .final_tcw(kf)
-                .filter(|_| scale_at > 0.0 && map.scale_applied > 0.0)
-                .map(|kf_tcw| {
-                    let mut rel = t_c_kf;
-                    rel.translation.vector *= map.scale_applied / scale_at;
-                    (rel * kf_tcw).inverse()
-                })
+            }
+            let pose = r
+                .anchor
+                .on_map(map)
+                .map(|(_, _, tcw)| tcw.inverse())
                 .filter(|p| p.translation.vector.iter().all(|v| v.is_finite()))
                 .unwrap_or(r.online);
             r.anchor = Anchor::Resolved(pose);

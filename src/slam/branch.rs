@@ -71,6 +71,22 @@ pub struct SlamBranch {
     pub(super) rot_only_frame: bool,
     /// Buffers of the rotation-only estimate.
     pub(super) rot_scratch: super::rotation_only::RotationScratch,
+    /// `new_map_continues`: the last tracked frame before tracking was lost, until a map
+    /// initialises or a relocalisation succeeds.
+    pub(super) continuation: Option<Continuation>,
+    /// `new_map_continues`: the last map's world→camera pose of the frame the next map
+    /// grows from (the rotation chain's first frame, or the initialisation reference
+    /// without one), when its rotation from the last tracked frame was measured.
+    pub(super) continuation_base: Option<Isometry3<f64>>,
+}
+
+/// Where a lost map left off (`new_map_continues`).
+#[derive(Clone, Debug)]
+pub struct Continuation {
+    /// The last tracked frame (its pose on the lost map in `tcw`).
+    pub(super) frame: Frame,
+    /// Median scene depth of its reference keyframe, in the lost map's unit.
+    pub(super) depth: f64,
 }
 
 /// Rotation-only tracking before initialisation (`rotation_only_before_init`): the frame of
@@ -165,6 +181,8 @@ impl SlamBranch {
             chain: None,
             rot_only_frame: false,
             rot_scratch: Default::default(),
+            continuation: None,
+            continuation_base: None,
             cfg,
         }
         .with_local_mapping_thread()
@@ -235,6 +253,7 @@ impl SlamBranch {
         self.state = TrackingState::NotInitialised;
         self.init_ref = None;
         self.chain = None;
+        self.continuation_base = None;
         self.velocity = None;
         self.ref_kf = None;
         self.lost_since_ns = None;
@@ -411,7 +430,31 @@ impl SlamBranch {
         self.self_check.reset(metric);
         self.metric = metric;
         self.init_ref = None;
+        // `new_map_continues`: the map, built in its own frame, moved into the lost one's.
+        if let Some(base) = self.continuation_base.take() {
+            let s = match (&self.continuation, metric) {
+                (Some(c), false) => c.depth,
+                _ => 1.0,
+            };
+            self.map.transform(s, &base.inverse());
+            if let Some(k) = self.map.keyframes.get(&kf1) {
+                self.cur.tcw = k.tcw;
+            }
+            self.stats.maps_continued += 1;
+        }
+        self.continuation = None;
         Ok(true)
+    }
+
+    /// The last tracked frame and its reference keyframe's median depth, for the next map
+    /// to continue from (`new_map_continues`); `None` without a usable depth.
+    fn where_lost(&mut self) -> Option<Continuation> {
+        let k = self.ref_kf.and_then(|k| self.map.keyframes.get(&k))?;
+        let depth = k.median_depth_with(&self.map, &mut self.scratch.depths)?;
+        (depth.is_finite() && depth > 0.0).then(|| Continuation {
+            frame: self.last.clone(),
+            depth,
+        })
     }
 
     /// Makes the current frame the initialisation reference. With rotation-only tracking,
@@ -425,12 +468,15 @@ impl SlamBranch {
             .extend(f.keypoints.iter().map(|k| Point2::new(k.x, k.y)));
         self.init_ref = Some(f);
         if !self.cfg.rotation_only_before_init {
+            // Without a chain the reference is the next map's origin.
+            self.continuation_base = self.measure_continuation();
             return;
         }
         match (rot, self.chain.as_mut()) {
             (Some(r), Some(c)) => c.ref_rot = r,
             _ => {
                 self.break_chain();
+                self.continuation_base = self.measure_continuation();
                 // The chain's origin: its pose is the identity by definition.
                 self.cur.tcw = Isometry3::identity();
                 self.chain = Some(RotationChain {
@@ -445,11 +491,75 @@ impl SlamBranch {
     /// Ends the rotation chain. When it reported poses, the next chain (and the map that
     /// grows from it) is in another frame: it gets a new map id, as a new map would.
     fn break_chain(&mut self) {
+        self.continuation_base = None;
         if self.chain.take().is_some_and(|c| !c.poses.is_empty()) {
             let id = self.map.id + 1;
             self.map.reset(id);
             self.stats.new_maps += 1;
         }
+    }
+
+    /// `new_map_continues`: the lost map's world→camera pose of the current frame, its
+    /// rotation measured from the last tracked frame's matches (`rotation_only`), its centre
+    /// held at that frame's. `None` without a continuation or when the rotation cannot be
+    /// measured.
+    fn measure_continuation(&mut self) -> Option<Isometry3<f64>> {
+        let c = self.continuation.as_ref()?;
+        let radius = self.cfg.init_search_frac * self.camera.width.max(self.camera.height) as f64;
+        // Once per new map: the buffers are not worth keeping.
+        let prev: Vec<Point2<f32>> = c
+            .frame
+            .keypoints
+            .iter()
+            .map(|k| Point2::new(k.x, k.y))
+            .collect();
+        let mut matches = Vec::new();
+        search_for_init(
+            &c.frame,
+            &self.cur,
+            &prev,
+            radius,
+            &mut matches,
+            &mut self.scratch.idx,
+        );
+        let pairs: Vec<(u32, u32)> = matches
+            .iter()
+            .enumerate()
+            .filter_map(|(i, m)| m.map(|j| (i as u32, j)))
+            .collect();
+        let Some(est) = super::rotation_only::estimate_rotation(
+            &self.camera,
+            &self.pyramid,
+            &c.frame.bearings,
+            &self.cur.keypoints,
+            &self.cur.bearings,
+            &pairs,
+            // The head may have moved between the two frames (a glance that lost
+            // tracking): the rotation is wanted, not a rotation-only pose, and the inlier
+            // tests already refuse a view no rotation explains.
+            f64::INFINITY,
+            &mut self.rot_scratch,
+        ) else {
+            tracing::debug!(
+                "{}: no rotation from the last tracked frame ({} matches): the next map starts at its own origin",
+                self.name,
+                pairs.len()
+            );
+            return None;
+        };
+        let centre = c.frame.tcw.inverse().translation.vector;
+        let rot = est.r21 * c.frame.tcw.rotation;
+        tracing::debug!(
+            "{}: the next map continues the last one's frame ({} of {} matches, {:.2}° turned)",
+            self.name,
+            est.inliers,
+            pairs.len(),
+            est.r21.angle().to_degrees()
+        );
+        Some(Isometry3::from_parts(
+            nalgebra::Translation3::from(-(rot * centre)),
+            rot,
+        ))
     }
 
     /// With a rotation chain: the current frame's rotation from the reference's matches
@@ -465,6 +575,7 @@ impl SlamBranch {
             &self.cur.keypoints,
             &self.cur.bearings,
             pairs,
+            super::rotation_only::MAX_RMS_PX,
             &mut self.rot_scratch,
         )?;
         let rot = est.r21 * chain.ref_rot;
@@ -480,7 +591,12 @@ impl SlamBranch {
         out.tracked.clear();
         out.pose = None;
         if state == TrackingState::RotationOnly {
-            out.pose = Some(self.cur.tcw.inverse());
+            // In the lost map's frame when the next map continues it.
+            let tcw = match &self.continuation_base {
+                Some(base) => self.cur.tcw * base,
+                None => self.cur.tcw,
+            };
+            out.pose = Some(tcw.inverse());
         }
         if self.state == TrackingState::Ok {
             let twc = self.cur.tcw.inverse();
@@ -546,6 +662,9 @@ impl Tracker for SlamBranch {
                     self.after_tracking();
                 } else {
                     tracing::debug!("{} frame {}: lost", self.name, self.frame_index - 1);
+                    if self.cfg.new_map_continues {
+                        self.continuation = self.where_lost();
+                    }
                     self.state = TrackingState::Lost;
                     self.lost_since_ns = Some(t_ns);
                     self.velocity = None;
@@ -562,6 +681,7 @@ impl Tracker for SlamBranch {
             }
             TrackingState::Lost => {
                 if self.relocalise()? {
+                    self.continuation = None;
                     self.state = TrackingState::Ok;
                     self.stats.relocalisations += 1;
                     self.lost_since_ns = None;

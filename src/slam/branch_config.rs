@@ -118,6 +118,15 @@ pub struct BranchConfig {
     pub reloc_keyframes: usize,
     /// Seconds lost before a new map is started (ORB-SLAM3's Atlas).
     pub new_map_after_s: f64,
+    /// A map started after tracking was lost continues the last map's frame instead of
+    /// starting at its own origin: its first frame is placed at the last tracked frame's
+    /// centre, turned by the rotation measured between the two frames (`rotation_only`),
+    /// and its unit is set so that its first keyframe's median depth is the last reference
+    /// keyframe's (unless the new map is metric). Poses and overlay anchors then go on in
+    /// one frame across the new map, to the accuracy of that bridge; when the rotation cannot
+    /// be measured (the view changed too much), the new map starts at its own origin, as
+    /// ORB-SLAM3's Atlas does. Off in [`BranchConfig::default`]; see `for_context`.
+    pub new_map_continues: bool,
     /// Metric scale option.
     pub metric_scale: MetricScale,
     /// `metric_scale = "can_speed"`: also hold the scale in every local BA by distance
@@ -185,6 +194,7 @@ impl Default for BranchConfig {
             local_mapping_lag_frames: 1,
             reloc_keyframes: 20,
             new_map_after_s: 3.0,
+            new_map_continues: false,
             metric_scale: MetricScale::None,
             can_distance_prior: true,
             can_scale_correction: true,
@@ -328,6 +338,18 @@ impl BranchConfig {
         /// unchanged, marker error 3.90 → 3.87 px; without scale ATE mean 1.36 → 1.37 %,
         /// median 0.62 → 0.64 %), as its error is the scale's drift.
         const INTRA_FINAL_POSE_REFINEMENT_S: f64 = 3.0;
+        /// Cabin branch: a new map continues the last one's frame (`new_map_continues`). The
+        /// cabin is one rigid scene, and a head stays within centimetres of where tracking
+        /// was lost, so the last pose places the new map. Measured on 24 480² drives (seeds
+        /// 1–8): the seed-7 highway's young cabin map (two keyframes) was lost in a fast
+        /// glance (17° in 10 frames) and the new map began 19.6° away in its own frame:
+        /// cabin rotation error after alignment 8.17°, marker error 260 px, online
+        /// frame-to-frame rotation error 1.30°. Continued (the bridge: 484 of 485 matches,
+        /// 1.93° turned): 1.09°, 14.75 px, 0.10°; what is left is the first map's own drift
+        /// before the loss (2.2° at frame 62). No other drive started a new map in either
+        /// branch; all 23 are unchanged. The world keeps its own origin: a car moves metres
+        /// between the last pose and a new map, and it was not measured.
+        const INTRA_NEW_MAP_CONTINUES: bool = true;
         let base = BranchConfig {
             init_min_parallax_deg: INIT_PARALLAX_DEG,
             init_try_other_model: true,
@@ -339,6 +361,7 @@ impl BranchConfig {
                 init_h_ambiguity_ratio: INTRA_H_AMBIGUITY_RATIO,
                 keyframe_min_baseline_ratio: INTRA_KEYFRAME_MIN_BASELINE_RATIO,
                 final_pose_refinement_s: INTRA_FINAL_POSE_REFINEMENT_S,
+                new_map_continues: INTRA_NEW_MAP_CONTINUES,
                 ..base
             },
             Context::Extra => BranchConfig {
@@ -371,6 +394,8 @@ pub struct BranchStats {
     pub relocalisations: u64,
     /// Maps started after the first.
     pub new_maps: u64,
+    /// New maps placed in the last map's frame (`BranchConfig::new_map_continues`).
+    pub maps_continued: u64,
     /// Keyframes inserted.
     pub keyframes: u64,
     /// Self-check failures (checks, not frames).

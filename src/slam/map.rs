@@ -777,12 +777,24 @@ impl Map {
     /// scale ranges are scaled, rotations kept (e.g. map units → metres once a metric scale
     /// is known).
     pub fn rescale(&mut self, s: f64) {
+        self.transform(s, &Isometry3::identity());
+    }
+
+    /// Moves the whole map by the similarity `x ↦ t · (s x)` (`s` > 0): point positions,
+    /// viewing directions and scale ranges, and keyframe poses, so that every observation
+    /// reprojects where it did; the unit changes by `s` ([`Map::scale_applied`]). Culled
+    /// keyframes follow their parents (their relative poses do not change). A new map that
+    /// continues the last one's frame is placed so (`BranchConfig::new_map_continues`).
+    pub fn transform(&mut self, s: f64, t: &Isometry3<f64>) {
         self.scale_applied *= s;
+        let t_inv = t.inverse();
         for k in self.keyframes.values_mut() {
             k.tcw.translation.vector *= s;
+            k.tcw *= t_inv;
         }
         for p in self.points.values_mut() {
-            p.pos *= s;
+            p.pos = t.rotation * (p.pos * s) + t.translation.vector;
+            p.normal = t.rotation * p.normal;
             p.min_dist *= s;
             p.max_dist *= s;
         }
@@ -930,5 +942,60 @@ mod tests {
             inline.insert(k, k);
         }
         assert_eq!(inline, spilled);
+    }
+
+    /// A similarity moves points and keyframes together: each point stays where its
+    /// keyframes see it (camera coordinates × s), keyframe centres move as points do, the
+    /// viewing directions turn, and the unit is recorded; `rescale` is its pure-scale case.
+    #[test]
+    fn a_similarity_moves_the_map_as_one() {
+        use nalgebra::{Point3, Translation3, UnitQuaternion};
+        let mut map = Map::new(0);
+        let mut frame = Frame {
+            descriptors: vec![Descriptor::default(); 3],
+            ..Frame::default()
+        };
+        frame.tcw = Isometry3::from_parts(
+            Translation3::new(0.1, -0.2, 0.3),
+            UnitQuaternion::from_euler_angles(0.1, 0.2, -0.3),
+        );
+        let kf = map.add_keyframe(&frame);
+        let pos = [
+            Vector3::new(0.5, 0.1, 2.0),
+            Vector3::new(-0.3, 0.4, 1.0),
+            Vector3::new(0.0, -0.6, 3.0),
+        ];
+        let ids: Vec<MpId> = (0..3)
+            .map(|i| {
+                map.add_point(pos[i], kf, i as u32)
+                    .expect("the keyframe has it")
+            })
+            .collect();
+        let before: Vec<Point3<f64>> = pos.iter().map(|p| frame.tcw * Point3::from(*p)).collect();
+        let centre = map.keyframes[&kf].center();
+        let (s, t) = (
+            2.5,
+            Isometry3::from_parts(
+                Translation3::new(1.0, 2.0, -1.0),
+                UnitQuaternion::from_euler_angles(-0.4, 0.3, 1.2),
+            ),
+        );
+        map.transform(s, &t);
+        let k = &map.keyframes[&kf];
+        for (i, id) in ids.iter().enumerate() {
+            let p = &map.points[id];
+            let seen = k.tcw * Point3::from(p.pos);
+            assert!(
+                (seen.coords - before[i].coords * s).norm() < 1e-12,
+                "point {i}"
+            );
+            assert!((p.normal - t.rotation * Vector3::z()).norm() < 1e-12);
+        }
+        let moved = t * Point3::from(centre * s);
+        assert!((k.center() - moved.coords).norm() < 1e-12);
+        assert!((map.scale_applied - s).abs() < 1e-15);
+        map.rescale(0.5);
+        assert!((map.scale_applied - 0.5 * s).abs() < 1e-15);
+        assert!((map.keyframes[&kf].center() - moved.coords * 0.5).norm() < 1e-12);
     }
 }

@@ -27,9 +27,9 @@ const INLIER_PX: f64 = 2.45;
 pub const MIN_INLIERS: usize = 30;
 /// Least fraction of the matches that must be inliers.
 const MIN_INLIER_FRACTION: f64 = 0.7;
-/// Largest RMS reprojection error (px at level 0) of the inliers: above it the camera has
-/// translated too far for the rotation-only model.
-const MAX_RMS_PX: f64 = 1.5;
+/// Largest RMS reprojection error (px at level 0) of the inliers for a rotation-only pose:
+/// above it the camera has translated too far for the rotation-only model.
+pub const MAX_RMS_PX: f64 = 1.5;
 
 /// A rotation between two frames.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -55,7 +55,10 @@ pub struct RotationScratch {
 /// `R₂₁` from matches `(i, j)` of the first frame's unit bearings `bearings1` (as
 /// [`Camera::unproject`] gives them, zero where it could not) to the second frame's
 /// keypoints `kps2` and their bearings `bearings2`; `None` when too few matches fit a
-/// rotation (see the module doc). Deterministic (a fixed sampling sequence).
+/// rotation (see the module doc) or their RMS error exceeds `max_rms_px` (pixels at level
+/// 0; [`MAX_RMS_PX`] for a pose, infinite where only the rotation is wanted and the
+/// translation is known to be there). Deterministic (a fixed sampling sequence).
+#[allow(clippy::too_many_arguments)]
 pub fn estimate_rotation(
     camera: &Camera,
     pyramid: &ScalePyramid,
@@ -63,6 +66,7 @@ pub fn estimate_rotation(
     kps2: &[Keypoint],
     bearings2: &[Vector3<f64>],
     pairs: &[(u32, u32)],
+    max_rms_px: f64,
     s: &mut RotationScratch,
 ) -> Option<RotationEstimate> {
     s.b1.clear();
@@ -128,7 +132,10 @@ pub fn estimate_rotation(
     let rms_px = (sq / inliers.max(1) as f64).sqrt();
     let ok = inliers >= MIN_INLIERS
         && inliers as f64 >= MIN_INLIER_FRACTION * n as f64
-        && rms_px <= MAX_RMS_PX;
+        && rms_px <= max_rms_px;
+    if !ok {
+        tracing::trace!("rotation only: refused, {inliers} of {n} inliers, RMS {rms_px:.2} px");
+    }
     ok.then(|| RotationEstimate {
         r21: UnitQuaternion::from_rotation_matrix(&r),
         inliers,
@@ -232,7 +239,7 @@ mod tests {
         let (ba, bb) = (bearings(&a), bearings(&b));
         let pairs: Vec<(u32, u32)> = (0..a.len() as u32).map(|i| (i, i)).collect();
         let mut s = RotationScratch::default();
-        estimate_rotation(&cam, &pyr, &ba, &b, &bb, &pairs, &mut s)
+        estimate_rotation(&cam, &pyr, &ba, &b, &bb, &pairs, MAX_RMS_PX, &mut s)
     }
 
     #[test]

@@ -832,3 +832,122 @@ fn rotation_only_bad_input_reports_no_invented_pose() {
     assert_eq!(out.state, TrackingState::RotationOnly);
     assert!(out.pose.is_some_and(|p| p.rotation.angle() < 1e-12));
 }
+
+/// A head that translates 3 mm/frame (frames 0–29: the first map), turns in place by
+/// 1.5°/frame (30–59; the lens covered at 40–42, long enough for a new map) and translates
+/// again (60–: the new map's parallax).
+fn glance_pose(k: usize) -> Isometry3<f64> {
+    let moving = (k.min(30) + k.saturating_sub(60)) as f64;
+    let turning = (k.clamp(30, 60) - 30) as f64;
+    let t = Vector3::new(0.003 * moving, 0.001 * moving, 0.0);
+    let rot =
+        UnitQuaternion::from_euler_angles(0.0, (0.1 * moving + 1.5 * turning).to_radians(), 0.0);
+    Isometry3::from_parts(Translation3::from(t), rot)
+}
+
+/// The glance with the lens covered at frames 40–42, with or without `new_map_continues`:
+/// the run and the branch's counts of new and continued maps.
+fn run_covered_glance(continues: bool) -> (Run, u64, u64) {
+    let cam = camera();
+    let sc = cabin_scene(700, 11);
+    let mut rng = Rng::new(13);
+    let cfg = BranchConfig {
+        init_min_parallax_deg: 1.0,
+        new_map_after_s: 0.05,
+        new_map_continues: continues,
+        ..BranchConfig::for_context(Context::Intra)
+    };
+    // The unwrap: the cabin's defaults with these changes are valid; a failure fails the test.
+    let mut b = SlamBranch::new("cabin", Context::Intra, cam.clone(), cfg).unwrap();
+    let gray = opencv::core::Mat::default();
+    let (mut f, mut out) = (Features::default(), TrackOutput::default());
+    let mut run = Vec::new();
+    for k in 0..100 {
+        let twc = glance_pose(k);
+        render(&sc, &cam, &twc, &mut rng, &mut f);
+        if (40..43).contains(&k) {
+            f.clear();
+        }
+        b.track(k as i64 * 33_333_333, &gray, &f, &mut out).unwrap();
+        run.push((out.state, out.pose, twc));
+    }
+    (run, b.stats().new_maps, b.stats().maps_continued)
+}
+
+#[test]
+fn a_new_cabin_map_continues_the_lost_ones_frame() {
+    // The error rotation of frame k against the ground truth; continuity: the error of
+    // the new map's poses is the last tracked frame's.
+    let err = |s: &(TrackingState, Option<Isometry3<f64>>, Isometry3<f64>)| {
+        s.1.map(|p| p.rotation.inverse() * s.2.rotation)
+    };
+    let jumps = |run: &Run| -> (f64, f64) {
+        let last = err(&run[39]).expect("frame 39 tracked");
+        let jump = |s: &(TrackingState, Option<Isometry3<f64>>, Isometry3<f64>)| {
+            err(s).map_or(0.0, |e| (last.inverse() * e).angle().to_degrees())
+        };
+        let rot_only = run[43..60]
+            .iter()
+            .filter(|s| s.0 == TrackingState::RotationOnly)
+            .map(jump)
+            .fold(0.0, f64::max);
+        let mapped = run[60..]
+            .iter()
+            .filter(|s| s.0 == TrackingState::Ok)
+            .take(10)
+            .map(jump)
+            .fold(0.0, f64::max);
+        (rot_only, mapped)
+    };
+    let (with, new_maps, continued) = run_covered_glance(true);
+    assert_eq!((new_maps, continued), (1, 1));
+    assert_eq!(with[39].0, TrackingState::Ok);
+    assert!(
+        with[40..43].iter().all(|s| s.1.is_none()),
+        "no pose while covered"
+    );
+    assert!(
+        with[60..].iter().any(|s| s.0 == TrackingState::Ok),
+        "the new map initialises"
+    );
+    let (rot_only, mapped) = jumps(&with);
+    // Measured: 0.04° (the bridge's rotation) / 0.78° (the young new map's own error);
+    // 22.5° / 23.2° without.
+    assert!(
+        rot_only < 0.3,
+        "rotation-only poses {rot_only}° from the lost map's frame"
+    );
+    assert!(
+        mapped < 1.5,
+        "the new map's poses {mapped}° from the lost map's frame"
+    );
+    // The unit goes on too: metres per map unit over the first map's last translating
+    // frames and the new map's (after its first 10 frames, whose translation is still
+    // settling: 2.5 m per unit against 1.3 on the first map, then 1.5).
+    let unit = |run: &Run, a: usize, b: usize| {
+        let (Some(pa), Some(pb)) = (run[a].1, run[b].1) else {
+            return f64::NAN;
+        };
+        (run[b].2.translation.vector - run[a].2.translation.vector).norm()
+            / (pb.translation.vector - pa.translation.vector).norm()
+    };
+    let first_new = 60
+        + with[60..]
+            .iter()
+            .position(|s| s.0 == TrackingState::Ok)
+            .unwrap_or(0);
+    let ratio = unit(&with, first_new + 10, 99) / unit(&with, 20, 29);
+    // Measured: 1.21 (the two maps' own scale drifts).
+    assert!(
+        (ratio - 1.0).abs() < 0.3,
+        "unit ratio new / old map {ratio}"
+    );
+    // Without: the new map starts in its own frame, as far off as the head turned.
+    let (without, new_maps, continued) = run_covered_glance(false);
+    assert_eq!((new_maps, continued), (1, 0));
+    let (rot_only, mapped) = jumps(&without);
+    assert!(
+        rot_only > 10.0 && mapped > 10.0,
+        "without continuing: {rot_only}° / {mapped}°"
+    );
+}

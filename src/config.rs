@@ -492,6 +492,12 @@ mod tests {
         assert_eq!(c.slam.intra.final_pose_refinement_s, 0.0);
         assert_eq!(Config::default().slam.intra.final_pose_refinement_s, 3.0);
         assert_eq!(Config::default().slam.extra.final_pose_refinement_s, 0.0);
+        // A new map continues the lost one's frame in the cabin only.
+        assert!(Config::default().slam.intra.new_map_continues);
+        assert!(!Config::default().slam.extra.new_map_continues);
+        let c = Config::parse("[slam.intra]\nnew_map_continues = false\n", "x")
+            .expect("a bool turns it off");
+        assert!(!c.slam.intra.new_map_continues);
         let e = Config::parse("[slam.extra]\ntriangulation_min_parallax_deg = 95.0\n", "x")
             .unwrap_err();
         assert!(

@@ -471,6 +471,7 @@ impl Stage for SlamStage {
         let n = self.ctx.name();
         stats.count(&format!("slam.{n}.relocalisations"), s.relocalisations);
         stats.count(&format!("slam.{n}.new_maps"), s.new_maps);
+        stats.count(&format!("slam.{n}.maps_continued"), s.maps_continued);
         stats.count(&format!("slam.{n}.keyframes"), s.keyframes);
         stats.count(
             &format!("slam.{n}.self_check_failures"),

@@ -845,9 +845,10 @@ fn glance_pose(k: usize) -> Isometry3<f64> {
     Isometry3::from_parts(Translation3::from(t), rot)
 }
 
-/// The glance with the lens covered at frames 40–42, with or without `new_map_continues`:
-/// the run and the branch's counts of new and continued maps.
-fn run_covered_glance(continues: bool) -> (Run, u64, u64) {
+/// The glance with the lens covered at frames 40–42, with or without `new_map_continues`,
+/// the head turned `jump_deg` further about the vertical while covered: the run and the
+/// branch's counts of new and continued maps.
+fn run_covered_glance(continues: bool, jump_deg: f64) -> (Run, u64, u64) {
     let cam = camera();
     let sc = cabin_scene(700, 11);
     let mut rng = Rng::new(13);
@@ -862,8 +863,12 @@ fn run_covered_glance(continues: bool) -> (Run, u64, u64) {
     let gray = opencv::core::Mat::default();
     let (mut f, mut out) = (Features::default(), TrackOutput::default());
     let mut run = Vec::new();
+    let jump = UnitQuaternion::from_euler_angles(0.0, jump_deg.to_radians(), 0.0);
     for k in 0..100 {
-        let twc = glance_pose(k);
+        let mut twc = glance_pose(k);
+        if k >= 41 {
+            twc.rotation *= jump;
+        }
         render(&sc, &cam, &twc, &mut rng, &mut f);
         if (40..43).contains(&k) {
             f.clear();
@@ -899,7 +904,7 @@ fn a_new_cabin_map_continues_the_lost_ones_frame() {
             .fold(0.0, f64::max);
         (rot_only, mapped)
     };
-    let (with, new_maps, continued) = run_covered_glance(true);
+    let (with, new_maps, continued) = run_covered_glance(true, 0.0);
     assert_eq!((new_maps, continued), (1, 1));
     assert_eq!(with[39].0, TrackingState::Ok);
     assert!(
@@ -943,11 +948,36 @@ fn a_new_cabin_map_continues_the_lost_ones_frame() {
         "unit ratio new / old map {ratio}"
     );
     // Without: the new map starts in its own frame, as far off as the head turned.
-    let (without, new_maps, continued) = run_covered_glance(false);
+    let (without, new_maps, continued) = run_covered_glance(false, 0.0);
     assert_eq!((new_maps, continued), (1, 0));
     let (rot_only, mapped) = jumps(&without);
     assert!(
         rot_only > 10.0 && mapped > 10.0,
         "without continuing: {rot_only}° / {mapped}°"
+    );
+}
+
+#[test]
+fn a_new_cabin_map_starts_at_its_own_origin_when_the_view_changed_too_much() {
+    // Turned 40° more while covered: the last tracked frame's features are out of the
+    // matcher's window, no rotation is measured, and the next map starts at its own
+    // origin, as without the option; nothing is invented.
+    let (run, new_maps, continued) = run_covered_glance(true, 40.0);
+    // Measured: two new maps (frame 42; frame 45, when the new rotation chain breaks).
+    assert!(
+        new_maps >= 1 && continued == 0,
+        "{new_maps} new, {continued} continued"
+    );
+    assert!(
+        run[40..43].iter().all(|s| s.1.is_none()),
+        "no pose while covered"
+    );
+    let first = run[43..]
+        .iter()
+        .find_map(|s| s.1)
+        .expect("a pose after the cover");
+    assert!(
+        first.rotation.angle() < 1e-12 && first.translation.vector.norm() < 1e-12,
+        "the new chain's first pose is its origin: {first:?}"
     );
 }

@@ -82,7 +82,7 @@ pub struct SlamBranch {
 
 /// Where a lost map left off (`new_map_continues`).
 #[derive(Clone, Debug)]
-pub struct Continuation {
+pub(super) struct Continuation {
     /// The last tracked frame (its pose on the lost map in `tcw`).
     pub(super) frame: Frame,
     /// Median scene depth of its reference keyframe, in the lost map's unit.
@@ -91,7 +91,10 @@ pub struct Continuation {
 
 /// Rotation-only tracking before initialisation (`rotation_only_before_init`): the frame of
 /// the chain is the camera of its first frame (its origin); the map that initialises from
-/// it is expressed in that frame, so the rotation-only poses and the map's agree.
+/// it is expressed in that frame, so the rotation-only poses and the map's agree. When the
+/// map continues a lost one (`new_map_continues`), both are reported in the lost map's
+/// frame instead: the poses through `SlamBranch::continuation_base`, the map moved into it
+/// once it initialises.
 #[derive(Clone, Debug, Default)]
 pub struct RotationChain {
     /// World→camera rotation of the current initialisation reference in the chain's frame.

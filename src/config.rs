@@ -527,6 +527,10 @@ mod tests {
         let ok = Config::parse("[slam.intra]\ninit_max_heading_deg = 30.0\n", "x").unwrap();
         assert_eq!(ok.slam.intra.init_max_heading_deg, 30.0);
         assert_eq!(ok.slam.extra.init_max_heading_deg, 45.0);
+        // LO-RANSAC at initialisation: the world's default, the cabin's choice.
+        assert!(ok.slam.extra.init_lo_ransac && !ok.slam.intra.init_lo_ransac);
+        let ok = Config::parse("[slam.intra]\ninit_lo_ransac = true\n", "x").unwrap();
+        assert!(ok.slam.intra.init_lo_ransac);
         let e = Config::parse("[runtime]\nmode = \"fast\"\n", "x.toml").unwrap_err();
         assert!(e.to_string().contains("x.toml:2"), "{e}");
     }

@@ -316,6 +316,7 @@ impl SlamBranch {
             min_triangulated: self.cfg.init_min_points,
             try_other_model: self.cfg.init_try_other_model,
             h_ambiguity_ratio: self.cfg.init_h_ambiguity_ratio,
+            lo_ransac: self.cfg.init_lo_ransac,
             ..InitConfig::default()
         };
         let Some(mut res) = initialize(

@@ -58,6 +58,10 @@ pub struct BranchConfig {
     /// it is rejected and the next frame tried. 0 = off (ORB-SLAM has none; the world: 45°,
     /// see `for_context`; off in whole-frame mode, the plain monocular baseline).
     pub init_max_heading_deg: f64,
+    /// Initialisation: estimate the essential matrix with OpenCV's USAC (LO-RANSAC) as well
+    /// as with plain RANSAC and keep the solution with the better χ² score (ORB-SLAM: RANSAC
+    /// only; the world: on, see `for_context`; the cabin: off).
+    pub init_lo_ransac: bool,
     /// Before the map exists, track the camera's rotation from the initialisation's
     /// reference frame and report it (state `RotationOnly`, centre held at the reference's;
     /// `rotation_only`). Off by default (ORB-SLAM has none); on for the cabin (see
@@ -176,6 +180,7 @@ impl Default for BranchConfig {
             init_try_other_model: false,
             init_h_ambiguity_ratio: 0.7,
             init_max_heading_deg: 0.0,
+            init_lo_ransac: false,
             rotation_only_before_init: false,
             min_inliers: 30,
             min_inliers_after_reloc: 50,
@@ -283,6 +288,24 @@ impl BranchConfig {
         /// 2.41 → 4.80 %: a good start, then a drift at frames 180–240). A driver who looks
         /// aside at the moment only delays the initialisation until they look ahead again.
         const EXTRA_INIT_MAX_HEADING_DEG: f64 = 45.0;
+        /// World branch: LO-RANSAC beside RANSAC for the initial essential matrix
+        /// (`init_lo_ransac`). Through the windscreen, plain RANSAC still stopped on the
+        /// bas-relief's wrong motion within the heading check: on the seed-7 garage its
+        /// motion was 44.6° off the optical axis (the truth 7°, 1.7° of false yaw), scoring
+        /// 3888 where the true motion scores 4213; the map grew from that distorted start
+        /// (points beyond 15 m at a third of their depth relative to those at 5 m, its scale
+        /// shrinking 0.4 % a frame under CAN's corrections) and its ATE was 3.76 %. USAC
+        /// (score 4089) found 7.3°: ATE 0.13 %. On 24 480² drives (seeds 1–8, `can_speed`):
+        /// ATE mean 0.47 → 0.27 %, median 0.22 → 0.18 %, worst 3.76 → 0.96 %, ≤ 0.5 % on
+        /// 20 → 22; marker error mean 5.84 → 4.98 px, worst 29.5 → 20.1 px (seed-8 garage
+        /// 1.36 → 0.14 %, seed-1 highway 0.61 → 0.20 %). Worse: the seed-6 highway, 0.22 →
+        /// 0.96 % and 2.8 → 20.1 px: RANSAC's wrong motion (28° off, the truth 6°) had
+        /// parallax enough at frame 5, the true one only at frame 9, from a weaker start
+        /// (0.82°, 139 points). Without scale (seeds 1–5): ATE mean 1.37 → 1.21 %, median
+        /// 0.63 → 0.41 %, ≤ 0.5 % on 6 → 8, self-check failures on 3 → 2 drives. The cabin
+        /// keeps RANSAC only: with both, its 6-DoF map started after frame 15 on 8 of the 24
+        /// drives instead of 1 (rotation mean 0.13 → 0.19°).
+        const EXTRA_INIT_LO_RANSAC: bool = true;
         /// Cabin branch: the homography's ambiguity ratio, ORB-SLAM's `ReconstructH` 0.75
         /// (the world keeps 0.7). With 0.7 the 1408² highway's cabin map started only at
         /// frame 17 (goal ≤ 15; coverage 0.947): from frame ~8 the homography had the
@@ -371,6 +394,7 @@ impl BranchConfig {
                 init_try_other_model: EXTRA_TRY_OTHER_MODEL,
                 init_min_parallax_deg: EXTRA_INIT_PARALLAX_DEG,
                 init_max_heading_deg: EXTRA_INIT_MAX_HEADING_DEG,
+                init_lo_ransac: EXTRA_INIT_LO_RANSAC,
                 ..base
             },
         }

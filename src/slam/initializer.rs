@@ -1,7 +1,7 @@
 //! Monocular two-view initialisation (ORB-SLAM's `TwoViewReconstruction`), on bearings:
-//! homography and essential matrix are both estimated (OpenCV RANSAC on normalised
-//! coordinates of the undistorted bearings with an identity K — no image undistortion), each
-//! is scored with ORB-SLAM's symmetric χ² score, the model is chosen by
+//! homography and essential matrix are both estimated (OpenCV RANSAC, for the essential
+//! matrix optionally also LO-RANSAC, on normalised coordinates of the undistorted bearings
+//! with an identity K — no image undistortion), each is scored with ORB-SLAM's symmetric χ² score, the model is chosen by
 //! `R_H = S_H / (S_H + S_F)`, and every motion hypothesis of the chosen model is checked by
 //! triangulation (cheirality, reprojection error in distorted pixels, parallax). The winner
 //! must clearly beat the others.
@@ -25,6 +25,13 @@ const RH_THRESHOLD: f64 = 0.45;
 const MIN_BEARING_Z: f64 = 0.1;
 /// RANSAC confidence.
 const RANSAC_CONFIDENCE: f64 = 0.999;
+/// Estimators of the essential matrix: OpenCV's RANSAC (five-point), then, with
+/// [`InitConfig::lo_ransac`], USAC with local optimisation (LO-RANSAC: each new best
+/// hypothesis is re-fitted on its inliers). Each runs on the same matches, and the solution
+/// with the best χ² score wins, with its estimator's inliers (ORB-SLAM likewise keeps its
+/// best-scoring RANSAC hypothesis). RANSAC's best minimal sample can sit on the bas-relief
+/// ambiguity's wrong motion when the features fill only a band of the image.
+const E_ESTIMATORS: [i32; 2] = [opencv::calib3d::RANSAC, opencv::calib3d::USAC_ACCURATE];
 /// RANSAC iterations for the essential matrix.
 const RANSAC_ITERS: i32 = 2000;
 /// RANSAC inlier threshold in pixels (converted to normalised units with the focal length).
@@ -57,6 +64,9 @@ pub struct InitConfig {
     /// good points makes it ambiguous (ORB-SLAM `ReconstructH`: 0.75; ours by default 0.7,
     /// as for the essential matrix).
     pub h_ambiguity_ratio: f64,
+    /// Estimate the essential matrix with USAC's LO-RANSAC too, and keep the best-scoring
+    /// solution of both (see [`E_ESTIMATORS`]).
+    pub lo_ransac: bool,
 }
 
 impl Default for InitConfig {
@@ -67,6 +77,7 @@ impl Default for InitConfig {
             min_good_fraction: 0.7,
             try_other_model: false,
             h_ambiguity_ratio: AMBIGUITY_RATIO,
+            lo_ransac: false,
         }
     }
 }
@@ -194,18 +205,31 @@ pub fn initialize(
     let h = opencv::calib3d::find_homography(&p1, &p2, &mut mask_h, opencv::calib3d::RANSAC, thr)
         .context("find_homography")?;
     let k_id = Mat::eye(3, 3, opencv::core::CV_64F)?.to_mat()?;
-    let mut mask_e = Mat::default();
-    let e = opencv::calib3d::find_essential_mat(
-        &p1,
-        &p2,
-        &k_id,
-        opencv::calib3d::RANSAC,
-        RANSAC_CONFIDENCE,
-        thr,
-        RANSAC_ITERS,
-        &mut mask_e,
-    )
-    .context("find_essential_mat")?;
+    let mut e_runs: Vec<(Vec<Matrix3<f64>>, Mat)> = Vec::with_capacity(E_ESTIMATORS.len());
+    let n_estimators = if cfg.lo_ransac { 2 } else { 1 };
+    for method in E_ESTIMATORS.into_iter().take(n_estimators) {
+        let mut mask = Mat::default();
+        let e = opencv::calib3d::find_essential_mat(
+            &p1,
+            &p2,
+            &k_id,
+            method,
+            RANSAC_CONFIDENCE,
+            thr,
+            RANSAC_ITERS,
+            &mut mask,
+        )
+        .context("find_essential_mat")?;
+        // The five-point solver can leave several solutions, stacked 3 rows each.
+        let mut cands = Vec::new();
+        let mut r = 0;
+        while r + 3 <= e.rows() {
+            let sub = Mat::roi(&e, opencv::core::Rect::new(0, r, 3, 3))?.try_clone()?;
+            cands.push(mat3(&sub)?);
+            r += 3;
+        }
+        e_runs.push((cands, mask));
+    }
     let f2 = f * f;
     let sig2 =
         |k: usize| pyramid.sigma2(reference.keypoints[matches[use_idx[k]].0 as usize].octave);
@@ -234,13 +258,6 @@ pub fn initialize(
             }
         }
     }
-    let mut e_cands: Vec<Matrix3<f64>> = Vec::new();
-    let mut r = 0;
-    while r + 3 <= e.rows() {
-        let sub = Mat::roi(&e, opencv::core::Rect::new(0, r, 3, 3))?.try_clone()?;
-        e_cands.push(mat3(&sub)?);
-        r += 3;
-    }
     let epi_score = |em: &Matrix3<f64>| -> anyhow::Result<f64> {
         let mut s = 0.0;
         for k in 0..use_idx.len() {
@@ -262,11 +279,14 @@ pub fn initialize(
         }
         Ok(s)
     };
-    let mut best_e: Option<(f64, Matrix3<f64>)> = None;
-    for em in &e_cands {
-        let s = epi_score(em)?;
-        if best_e.as_ref().is_none_or(|b| s > b.0) {
-            best_e = Some((s, *em));
+    // The best-scoring solution of every estimator, with that estimator's inliers.
+    let mut best_e: Option<(f64, Matrix3<f64>, usize)> = None;
+    for (run, (cands, _)) in e_runs.iter().enumerate() {
+        for em in cands {
+            let s = epi_score(em)?;
+            if best_e.as_ref().is_none_or(|b| s > b.0) {
+                best_e = Some((s, *em, run));
+            }
         }
     }
     let s_f = best_e.as_ref().map(|b| b.0).unwrap_or(0.0);
@@ -321,7 +341,7 @@ pub fn initialize(
         let (hyps, mask) = match model {
             TwoViewModel::Homography if hm.is_some() => (h_hyps(&h)?, &mask_h),
             TwoViewModel::Essential => match &best_e {
-                Some((_, em)) => (e_hyps(em)?, &mask_e),
+                Some((_, em, run)) => (e_hyps(em)?, &e_runs[*run].1),
                 None => continue,
             },
             _ => continue,

@@ -89,3 +89,15 @@ fn kitti06_two_view_with_model_fallback_matches_ground_truth() {
     check_pair(12, 13, &icfg);
     check_pair(12, 14, &icfg);
 }
+
+/// The world's setting (LO-RANSAC beside RANSAC for the essential matrix) still gives the
+/// ground-truth geometry.
+#[test]
+fn kitti06_two_view_with_lo_ransac_matches_ground_truth() {
+    let icfg = InitConfig {
+        lo_ransac: true,
+        ..InitConfig::default()
+    };
+    check_pair(12, 13, &icfg);
+    check_pair(12, 14, &icfg);
+}

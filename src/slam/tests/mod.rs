@@ -3,6 +3,7 @@
 
 mod drive;
 mod harness;
+mod init_windscreen;
 mod kitti;
 mod marker;
 mod synthetic;

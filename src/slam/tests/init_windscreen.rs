@@ -59,10 +59,18 @@ fn features(px: &[(f64, f64)]) -> Features {
     f
 }
 
-/// Initialises on frames 0 and 6 of a forward drive at 2.1 m/s (0.42 m between the views,
-/// 6.5° off the optical axis, the head turning 0.08°) with 10 % wrong matches, and returns the errors of the
-/// reconstructed motion: (rotation °, translation direction °), or `None` when it declined.
-fn windscreen_init(seed: u64, lo_ransac: bool) -> Option<(f64, f64)> {
+/// Frames 0 and 6 of a forward drive at 2.1 m/s (0.42 m between the views, 6.5° off the
+/// optical axis, the head turning 0.08°) with 10 % wrong matches: the camera, the two
+/// frames, the matches (keypoint i with i) and the true reference → current motion.
+struct WindscreenPair {
+    cam: Camera,
+    reference: Frame,
+    cur: Frame,
+    matches: Vec<(u32, u32)>,
+    t21: Isometry3<f64>,
+}
+
+fn windscreen_pair(seed: u64) -> WindscreenPair {
     let cam = camera();
     let mut rng = Rng::new(seed);
     // Pillars, walls, parked cars and the far end of a garage hall.
@@ -89,41 +97,53 @@ fn windscreen_init(seed: u64, lo_ransac: bool) -> Option<(f64, f64)> {
             pb.push(*y);
         }
     }
-    let pa = &pa[..pa.len().min(400)];
-    let mut pb = pb[..pa.len()].to_vec();
+    pa.truncate(400);
+    pb.truncate(pa.len());
     // One match in ten is wrong: its second keypoint is another one of the band.
     let n = pb.len();
     for k in (0..n).step_by(10) {
         pb[k] = pb[(k * 7 + 13) % n];
     }
-    let (mut fa, mut fb) = (Frame::default(), Frame::default());
-    fa.load(0, &features(pa), &cam);
-    fb.load(1, &features(&pb), &cam);
-    let matches: Vec<(u32, u32)> = (0..n as u32).map(|i| (i, i)).collect();
-    let res = initialize(
-        &cam,
-        &ScalePyramid::new(1.2, 8),
-        &fa,
-        &fb,
-        &matches,
-        &InitConfig {
-            // The world branch's least parallax (`BranchConfig::for_context`).
-            min_parallax_deg: 0.75,
-            lo_ransac,
-            ..InitConfig::default()
-        },
-    )
-    .expect("initialise")?;
-    let t21_gt = twc1.inverse() * twc0;
-    let rot = (res.t21.rotation * t21_gt.rotation.inverse())
+    let (mut reference, mut cur) = (Frame::default(), Frame::default());
+    reference.load(0, &features(&pa), &cam);
+    cur.load(1, &features(&pb), &cam);
+    WindscreenPair {
+        cam,
+        reference,
+        cur,
+        matches: (0..n as u32).map(|i| (i, i)).collect(),
+        t21: twc1.inverse() * twc0,
+    }
+}
+
+/// Initialises on [`windscreen_pair`] with the world branch's least parallax; `None` when
+/// it declined.
+fn init_on(p: &WindscreenPair, lo_ransac: bool) -> Option<Isometry3<f64>> {
+    let cfg = InitConfig {
+        // The world branch's least parallax (`BranchConfig::for_context`).
+        min_parallax_deg: 0.75,
+        lo_ransac,
+        ..InitConfig::default()
+    };
+    let pyramid = ScalePyramid::new(1.2, 8);
+    initialize(&p.cam, &pyramid, &p.reference, &p.cur, &p.matches, &cfg)
+        .expect("initialise")
+        .map(|r| r.t21)
+}
+
+/// The errors of the reconstructed motion on seed `seed`: (rotation °, translation
+/// direction °), or `None` when the initialiser declined.
+fn windscreen_init(seed: u64, lo_ransac: bool) -> Option<(f64, f64)> {
+    let p = windscreen_pair(seed);
+    let t21 = init_on(&p, lo_ransac)?;
+    let rot = (t21.rotation * p.t21.rotation.inverse())
         .angle()
         .to_degrees();
-    let dir = res
-        .t21
+    let dir = t21
         .translation
         .vector
         .normalize()
-        .dot(&t21_gt.translation.vector.normalize())
+        .dot(&p.t21.translation.vector.normalize())
         .clamp(-1.0, 1.0)
         .acos()
         .to_degrees();
@@ -164,4 +184,28 @@ fn a_forward_motion_seen_through_the_windscreen_initialises_along_the_road() {
     assert!(declined <= 2, "{declined} of 12 pairs declined");
     assert!(rot < 0.6, "rotation error up to {rot:.3}°");
     assert!(dir < 12.0, "direction error up to {dir:.2}°");
+}
+
+/// The initialiser's cost on the 400 windscreen matches, with and without LO-RANSAC.
+#[test]
+#[ignore = "timing measurement (release only); figures in issue 5's note, never a timed assertion"]
+fn windscreen_init_cost() {
+    for lo_ransac in [false, true] {
+        let mut ms = Vec::new();
+        for seed in 1..=12 {
+            let p = windscreen_pair(seed);
+            for _ in 0..5 {
+                let t0 = std::time::Instant::now();
+                let _ = init_on(&p, lo_ransac);
+                ms.push(t0.elapsed().as_secs_f64() * 1e3);
+            }
+        }
+        ms.sort_by(f64::total_cmp);
+        eprintln!(
+            "two-view initialisation, 400 matches, LO-RANSAC {lo_ransac}: median {:.2} ms, p90 {:.2} ms (n={})",
+            ms[ms.len() / 2],
+            ms[ms.len() * 9 / 10],
+            ms.len()
+        );
+    }
 }

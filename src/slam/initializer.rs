@@ -1,8 +1,8 @@
 //! Monocular two-view initialisation (ORB-SLAM's `TwoViewReconstruction`), on bearings:
 //! homography and essential matrix are both estimated (OpenCV RANSAC, for the essential
 //! matrix optionally also LO-RANSAC, on normalised coordinates of the undistorted bearings
-//! with an identity K — no image undistortion), each is scored with ORB-SLAM's symmetric χ² score, the model is chosen by
-//! `R_H = S_H / (S_H + S_F)`, and every motion hypothesis of the chosen model is checked by
+//! with an identity K — no image undistortion), each is scored with ORB-SLAM's symmetric χ²
+//! score, the model is chosen by `R_H = S_H / (S_H + S_F)`, and every motion hypothesis of the chosen model is checked by
 //! triangulation (cheirality, reprojection error in distorted pixels, parallax). The winner
 //! must clearly beat the others.
 
@@ -209,7 +209,7 @@ pub fn initialize(
     let n_estimators = if cfg.lo_ransac { 2 } else { 1 };
     for method in E_ESTIMATORS.into_iter().take(n_estimators) {
         let mut mask = Mat::default();
-        let e = opencv::calib3d::find_essential_mat(
+        let e = match opencv::calib3d::find_essential_mat(
             &p1,
             &p2,
             &k_id,
@@ -218,8 +218,15 @@ pub fn initialize(
             thr,
             RANSAC_ITERS,
             &mut mask,
-        )
-        .context("find_essential_mat")?;
+        ) {
+            Ok(e) => e,
+            // LO-RANSAC only adds candidates: when it fails, RANSAC's still stand.
+            Err(err) if method != E_ESTIMATORS[0] => {
+                tracing::debug!("init: LO-RANSAC essential matrix failed: {err}");
+                continue;
+            }
+            Err(err) => return Err(err).context("find_essential_mat"),
+        };
         // The five-point solver can leave several solutions, stacked 3 rows each.
         let mut cands = Vec::new();
         let mut r = 0;
@@ -279,7 +286,8 @@ pub fn initialize(
         }
         Ok(s)
     };
-    // The best-scoring solution of every estimator, with that estimator's inliers.
+    // The best-scoring solution over every estimator's candidates, with the inliers of the
+    // estimator that found it.
     let mut best_e: Option<(f64, Matrix3<f64>, usize)> = None;
     for (run, (cands, _)) in e_runs.iter().enumerate() {
         for em in cands {

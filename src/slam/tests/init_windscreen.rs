@@ -186,6 +186,44 @@ fn a_forward_motion_seen_through_the_windscreen_initialises_along_the_road() {
     assert!(dir < 12.0, "direction error up to {dir:.2}°");
 }
 
+/// Degenerate matches (every keypoint on one image row, the second view identical) give
+/// RANSAC and LO-RANSAC nothing to fit: the initialiser declines or errs cleanly, never
+/// panics, and with LO-RANSAC never errs where RANSAC alone does not.
+#[test]
+fn degenerate_matches_are_declined_with_or_without_lo_ransac() {
+    let cam = camera();
+    let row: Vec<(f64, f64)> = (0..80).map(|i| (20.0 + 5.5 * i as f64, 200.0)).collect();
+    let same: Vec<(f64, f64)> = vec![(240.0, 240.0); 80];
+    for px in [row, same] {
+        let (mut a, mut b) = (Frame::default(), Frame::default());
+        a.load(0, &features(&px), &cam);
+        b.load(1, &features(&px), &cam);
+        let matches: Vec<(u32, u32)> = (0..px.len() as u32).map(|i| (i, i)).collect();
+        let pyramid = ScalePyramid::new(1.2, 8);
+        let run = |lo_ransac| {
+            let cfg = InitConfig {
+                lo_ransac,
+                ..InitConfig::default()
+            };
+            initialize(&cam, &pyramid, &a, &b, &matches, &cfg).map(|r| r.is_some())
+        };
+        let (plain, lo) = (run(false), run(true));
+        eprintln!("degenerate matches: RANSAC {plain:?}, with LO-RANSAC {lo:?}");
+        assert!(
+            !matches!(plain, Ok(true)),
+            "RANSAC initialised on no motion"
+        );
+        assert!(
+            !matches!(lo, Ok(true)),
+            "LO-RANSAC initialised on no motion"
+        );
+        assert!(
+            plain.is_err() || lo.is_ok(),
+            "LO-RANSAC erred where RANSAC did not: {lo:?}"
+        );
+    }
+}
+
 /// The initialiser's cost on the 400 windscreen matches, with and without LO-RANSAC.
 #[test]
 #[ignore = "timing measurement (release only); figures in issue 5's note, never a timed assertion"]

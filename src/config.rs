@@ -425,6 +425,12 @@ impl Config {
                     "slam.{name}.keyframe_min_baseline_ratio = {k} must be ≥ 0"
                 ));
             }
+            let c = b.cabin_rotation_prior_deg;
+            if !(c.is_finite() && c >= 0.0) {
+                return Err(format!(
+                    "slam.{name}.cabin_rotation_prior_deg = {c} must be ≥ 0 (0 = off)"
+                ));
+            }
             let m = b.init_max_heading_deg;
             if !(m.is_finite() && (0.0..=90.0).contains(&m)) {
                 return Err(format!(
@@ -531,6 +537,11 @@ mod tests {
         assert!(ok.slam.extra.init_lo_ransac && !ok.slam.intra.init_lo_ransac);
         let ok = Config::parse("[slam.intra]\ninit_lo_ransac = true\n", "x").unwrap();
         assert!(ok.slam.intra.init_lo_ransac);
+        // The cabin rotation factors: the world's, 0.2°; a negative σ is refused.
+        assert_eq!(ok.slam.extra.cabin_rotation_prior_deg, 0.2);
+        assert_eq!(ok.slam.intra.cabin_rotation_prior_deg, 0.0);
+        let e = Config::parse("[slam.extra]\ncabin_rotation_prior_deg = -1.0\n", "x").unwrap_err();
+        assert!(e.msg.contains("slam.extra.cabin_rotation_prior_deg"), "{e}");
         let e = Config::parse("[runtime]\nmode = \"fast\"\n", "x.toml").unwrap_err();
         assert!(e.to_string().contains("x.toml:2"), "{e}");
     }

@@ -462,6 +462,14 @@ impl Stage for SlamStage {
         if let Some(v) = p.vehicle.speed_mps {
             self.branch.observe_speed(p.frame.t_ns, v);
         }
+        // The tracking group runs the cabin branch first: its pose of this frame is there.
+        if self.ctx == crate::Context::Extra {
+            let cabin = &p.track[crate::Context::Intra.index()];
+            if let (crate::slam::TrackingState::Ok, Some(pose)) = (cabin.state, &cabin.pose) {
+                self.branch
+                    .observe_cabin_pose(p.frame.t_ns, cabin.map_id, pose);
+            }
+        }
         self.branch
             .track(p.frame.t_ns, &p.gray, &p.features[i], &mut p.track[i])?;
         Ok(StageOutcome::Continue)

@@ -52,6 +52,8 @@ pub struct SlamBranch {
     pub(super) mapper: LocalMapper,
     pub(super) self_check: SelfCheck,
     pub(super) speed: SpeedLog,
+    /// The cabin branch's rotations (world branch; `cabin_rotation_prior`).
+    pub(super) cabin: super::cabin_rotation_prior::CabinRotations,
     pub(super) stats: BranchStats,
     pub(super) scratch: super::tracking::Scratch,
     pub(super) mapping_thread: Option<MappingThread>,
@@ -173,6 +175,7 @@ impl SlamBranch {
             mapper: LocalMapper::default(),
             self_check: SelfCheck::new(context, cfg.self_check.clone()),
             speed: SpeedLog::default(),
+            cabin: Default::default(),
             stats: BranchStats::default(),
             scratch: Default::default(),
             mapping_thread: None,
@@ -239,6 +242,8 @@ impl SlamBranch {
                     rel_sigma: self.cfg.can_distance_rel_sigma,
                     abs_sigma_m: self.cfg.can_distance_abs_sigma_m,
                 }),
+            cabin_rotation_prior_rad: (self.cfg.cabin_rotation_prior_deg > 0.0)
+                .then(|| self.cfg.cabin_rotation_prior_deg.to_radians()),
         }
     }
 
@@ -726,6 +731,10 @@ impl Tracker for SlamBranch {
 
     fn observe_speed(&mut self, t_ns: i64, speed_mps: f64) {
         self.speed.push(t_ns, speed_mps);
+    }
+
+    fn observe_cabin_pose(&mut self, t_ns: i64, map_id: u32, pose: &crate::geometry::Pose) {
+        self.cabin.push(t_ns, map_id, pose.rotation.inverse());
     }
 
     fn final_trajectory(&mut self) -> Option<crate::geometry::Trajectory> {

@@ -62,6 +62,11 @@ pub struct BranchConfig {
     /// as with plain RANSAC and keep the solution with the better χ² score (ORB-SLAM: RANSAC
     /// only; the world: on, see `for_context`; the cabin: off).
     pub init_lo_ransac: bool,
+    /// σ (degrees) of the cabin rotation factors in the local BA: consecutive keyframes'
+    /// relative rotation held to the cabin branch's over the same interval, under a Huber
+    /// kernel (`cabin_rotation_prior`). 0 = off (ORB-SLAM has none; the world: 0.2°, see
+    /// `for_context`; the cabin branch receives no such rotations).
+    pub cabin_rotation_prior_deg: f64,
     /// Before the map exists, track the camera's rotation from the initialisation's
     /// reference frame and report it (state `RotationOnly`, centre held at the reference's;
     /// `rotation_only`). Off by default (ORB-SLAM has none); on for the cabin (see
@@ -181,6 +186,7 @@ impl Default for BranchConfig {
             init_h_ambiguity_ratio: 0.7,
             init_max_heading_deg: 0.0,
             init_lo_ransac: false,
+            cabin_rotation_prior_deg: 0.0,
             rotation_only_before_init: false,
             min_inliers: 30,
             min_inliers_after_reloc: 50,
@@ -306,6 +312,18 @@ impl BranchConfig {
         /// keeps RANSAC only: with both, its 6-DoF map started after frame 15 on 8 of the 24
         /// drives instead of 1 (rotation mean 0.13 → 0.19°).
         const EXTRA_INIT_LO_RANSAC: bool = true;
+        /// World branch: the cabin rotation factors' σ, degrees per keyframe pair
+        /// (`cabin_rotation_prior_deg`; keyframes come every 2 frames, so 0.2° allows a car's
+        /// steady 3°/s before the Huber kernel gives way). With LO-RANSAC the seed-6
+        /// highway's young map slid along the bas-relief ambiguity (its yaw 18° off by frame
+        /// 37, ATE 0.96 %, marker error 20.1 px); with the factors 0.39 %, 3.57 px. On 24 480²
+        /// drives (seeds 1–8, `can_speed`): ATE mean 0.27 → 0.23 %, median 0.18 → 0.19 %,
+        /// worst 0.96 → 0.60 %, ≤ 0.5 % on 22 → 22 (the seed-7 highway 0.49 → 0.56 %);
+        /// marker error mean 4.98 → 4.21 px, median 3.56 → 3.18 px, worst 20.1 → 11.0 px;
+        /// online frame-to-frame rotation error mean 0.16 → 0.14°, worst 0.34 → 0.26°.
+        /// Worse by more than 0.05 %: seed-4 urban 0.11 → 0.16 %, seed-8 urban 0.17 →
+        /// 0.25 %, seed-7 highway. MEASURED_DEFAULT
+        const EXTRA_CABIN_ROTATION_PRIOR_DEG: f64 = 0.2;
         /// Cabin branch: the homography's ambiguity ratio, ORB-SLAM's `ReconstructH` 0.75
         /// (the world keeps 0.7). With 0.7 the 1408² highway's cabin map started only at
         /// frame 17 (goal ≤ 15; coverage 0.947): from frame ~8 the homography had the
@@ -395,6 +413,7 @@ impl BranchConfig {
                 init_min_parallax_deg: EXTRA_INIT_PARALLAX_DEG,
                 init_max_heading_deg: EXTRA_INIT_MAX_HEADING_DEG,
                 init_lo_ransac: EXTRA_INIT_LO_RANSAC,
+                cabin_rotation_prior_deg: EXTRA_CABIN_ROTATION_PRIOR_DEG,
                 ..base
             },
         }

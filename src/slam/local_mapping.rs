@@ -15,6 +15,7 @@
 mod job;
 pub(crate) mod triangulation;
 
+use super::cabin_rotation_prior::CabinRotations;
 use super::frame::ScalePyramid;
 use super::map::{KfId, Map, MpId};
 use super::optimizer::{bundle_adjust_with, BaObs, BaProblem, BaScratch, CHI2_2DOF};
@@ -60,6 +61,8 @@ pub struct LocalMappingConfig {
     pub fuse: bool,
     /// CAN distance factors in the local BA (metric maps only; `distance_prior`).
     pub distance_prior: Option<super::distance_prior::DistancePriorConfig>,
+    /// σ (rad) of the cabin rotation factors in the local BA (`cabin_rotation_prior`).
+    pub cabin_rotation_prior_rad: Option<f64>,
 }
 
 /// Local-mapping state kept between keyframes.
@@ -95,6 +98,7 @@ impl LocalMapper {
     }
 
     /// Processes a newly inserted keyframe (synchronously, local BA included).
+    #[allow(clippy::too_many_arguments)]
     pub fn process(
         &mut self,
         map: &mut Map,
@@ -103,8 +107,11 @@ impl LocalMapper {
         pyramid: &ScalePyramid,
         cfg: &LocalMappingConfig,
         speed: &SpeedLog,
+        cabin: &CabinRotations,
     ) {
-        if let Some(mut job) = self.process_front(map, kf, camera, pyramid, cfg, speed, false) {
+        if let Some(mut job) =
+            self.process_front(map, kf, camera, pyramid, cfg, speed, cabin, false)
+        {
             run_job_with(camera, pyramid, &mut job, &mut self.ba_scratch);
             let mut new_kf_points = Vec::new();
             self.apply_job(map, &mut job, camera, pyramid, &mut new_kf_points);
@@ -126,6 +133,7 @@ impl LocalMapper {
         pyramid: &ScalePyramid,
         cfg: &LocalMappingConfig,
         speed: &SpeedLog,
+        cabin: &CabinRotations,
         defer_triangulation: bool,
     ) -> Option<MappingJob> {
         let k = map.keyframes.get(&kf)?;
@@ -161,6 +169,11 @@ impl LocalMapper {
             build_local_ba(map, kf, cfg.local_window, pyramid).map(|mut ba| {
                 if let Some(dp) = &cfg.distance_prior {
                     super::distance_prior::add_distance_priors(&mut ba, map, speed, dp);
+                }
+                if let Some(sigma) = cfg.cabin_rotation_prior_rad {
+                    super::cabin_rotation_prior::add_cabin_rotation_priors(
+                        &mut ba, map, cabin, sigma,
+                    );
                 }
                 ba
             })
@@ -335,6 +348,7 @@ pub fn build_local_ba(
         points: Vec::with_capacity(point_set.len()),
         obs: Vec::with_capacity(n_obs),
         dist: Vec::new(),
+        rot: Vec::new(),
     };
     let mut cam_ids: Vec<KfId> = Vec::with_capacity(n_cams);
     for id in local.iter().chain(fixed.iter().map(|(_, k)| k)) {

@@ -3,6 +3,7 @@
 
 pub mod branch;
 pub mod branch_config;
+pub mod cabin_rotation_prior;
 pub mod can_scale;
 pub mod distance_prior;
 pub mod final_trajectory;
@@ -103,6 +104,12 @@ pub trait Tracker: Send {
     /// branch's optional metric scale and by the self-check (item 8). Default: ignored.
     fn observe_speed(&mut self, t_ns: i64, speed_mps: f64) {
         let _ = (t_ns, speed_mps);
+    }
+    /// Feeds the cabin branch's tracked pose inT_C at `t_ns` (camera→cabin, on cabin map
+    /// `map_id`), for the world branch's optional cabin rotation factors
+    /// (`cabin_rotation_prior`). Default: ignored.
+    fn observe_cabin_pose(&mut self, t_ns: i64, map_id: u32, pose: &crate::geometry::Pose) {
+        let _ = (t_ns, map_id, pose);
     }
     /// At the end of a run: every tracked frame's camera→frame pose re-expressed on the final
     /// map (ORB-SLAM3's saved trajectory: the pose relative to the frame's reference keyframe,

@@ -195,6 +195,9 @@ pub struct BaProblem {
     pub obs: Vec<BaObs>,
     /// Metric distance factors between poses (optional; `distance_prior`).
     pub dist: Vec<super::distance_prior::DistObs>,
+    /// Relative-rotation factors between poses from the cabin branch (optional;
+    /// `cabin_rotation_prior`).
+    pub rot: Vec<super::cabin_rotation_prior::RotObs>,
 }
 
 impl BaProblem {
@@ -429,6 +432,26 @@ pub fn bundle_adjust_with(
                 cross.push((fa, fb, ja * jb.transpose() * w));
             }
         }
+        // Cabin rotation factors (camera–camera), likewise.
+        for o in &prob.rot {
+            let Some((e, ja, jb)) = super::cabin_rotation_prior::linearise(&prob.poses, o) else {
+                continue;
+            };
+            let w = o.inv_sigma2 * huber_weight(e.norm_squared() * o.inv_sigma2);
+            let (fa, fb) = (free_idx[o.a], free_idx[o.b]);
+            for (f, j) in [(fa, &ja), (fb, &jb)] {
+                if f != usize::MAX {
+                    hcc[f] += j.transpose() * j * w;
+                    let g = j.transpose() * e * w;
+                    for r in 0..6 {
+                        bc[6 * f + r] -= g[r];
+                    }
+                }
+            }
+            if fa != usize::MAX && fb != usize::MAX {
+                cross.push((fa, fb, ja.transpose() * jb * w));
+            }
+        }
         // Damped solve with the Schur complement; retry with more damping on failure.
         let mut accepted = false;
         for _attempt in 0..6 {
@@ -550,12 +573,17 @@ pub fn bundle_adjust_with(
     cost
 }
 
-/// Robust cost of the distance factors.
+/// Robust cost of the distance and rotation factors.
 fn dist_cost(prob: &BaProblem) -> f64 {
     prob.dist
         .iter()
         .map(|o| huber_cost(super::distance_prior::chi2(&prob.poses, o)))
-        .sum()
+        .sum::<f64>()
+        + prob
+            .rot
+            .iter()
+            .map(|o| huber_cost(super::cabin_rotation_prior::chi2(&prob.poses, o)))
+            .sum::<f64>()
 }
 
 fn cost_skip(camera: &Camera, prob: &BaProblem, order: &[usize]) -> f64 {
@@ -641,6 +669,7 @@ mod tests {
             points: pts.clone(),
             obs: Vec::new(),
             dist: Vec::new(),
+            rot: Vec::new(),
         };
         for (ci, p) in poses.iter().enumerate() {
             for (pi, x) in pts.iter().enumerate() {

@@ -363,6 +363,7 @@ impl SlamBranch {
                     &self.pyramid,
                     &cfg,
                     &self.speed,
+                    &self.cabin,
                     true,
                 ),
                 None => {
@@ -373,6 +374,7 @@ impl SlamBranch {
                         &self.pyramid,
                         &cfg,
                         &self.speed,
+                        &self.cabin,
                     );
                     None
                 }

@@ -108,6 +108,7 @@ fn config(bundle_adjust: bool) -> LocalMappingConfig {
         cull_keyframes: true,
         fuse: false,
         distance_prior: None,
+        cabin_rotation_prior_rad: None,
     }
 }
 
@@ -121,7 +122,16 @@ fn map_after(deferred: bool, bundle_adjust: bool) -> (Map, u64) {
     let speed = SpeedLog::default();
     if deferred {
         let mut job = mapper
-            .process_front(&mut map, 2, &cam, &pyramid, &cfg, &speed, true)
+            .process_front(
+                &mut map,
+                2,
+                &cam,
+                &pyramid,
+                &cfg,
+                &speed,
+                &Default::default(),
+                true,
+            )
             .expect("a job for a keyframe with neighbours");
         assert!(job.tri.as_ref().is_some_and(|t| !t.done));
         assert_eq!(job.ba.is_some(), bundle_adjust);
@@ -140,7 +150,15 @@ fn map_after(deferred: bool, bundle_adjust: bool) -> (Map, u64) {
         }
         mapper.process_back(&mut map, 2, &cfg);
     } else {
-        mapper.process(&mut map, 2, &cam, &pyramid, &cfg, &speed);
+        mapper.process(
+            &mut map,
+            2,
+            &cam,
+            &pyramid,
+            &cfg,
+            &speed,
+            &Default::default(),
+        );
     }
     (map, mapper.created)
 }
@@ -201,7 +219,15 @@ fn triangulation_limits_gate_the_new_points() {
         };
         let cam = camera();
         let pyramid = ScalePyramid::new(1.2, 8);
-        mapper.process(&mut map, 2, &cam, &pyramid, &cfg, &SpeedLog::default());
+        mapper.process(
+            &mut map,
+            2,
+            &cam,
+            &pyramid,
+            &cfg,
+            &SpeedLog::default(),
+            &Default::default(),
+        );
         mapper.created
     };
     let default = created(TriangulationLimits::default());

@@ -313,8 +313,8 @@ impl BranchConfig {
         /// drives instead of 1 (rotation mean 0.13 → 0.19°).
         const EXTRA_INIT_LO_RANSAC: bool = true;
         /// World branch: the cabin rotation factors' σ, degrees per keyframe pair
-        /// (`cabin_rotation_prior_deg`; keyframes come every 2 frames, so 0.2° allows a car's
-        /// steady 3°/s before the Huber kernel gives way). With LO-RANSAC the seed-6
+        /// (`cabin_rotation_prior_deg`; the Huber kernel gives way beyond 2.45 σ = 0.49° per
+        /// pair, a turn of 7°/s with a keyframe every 2 frames at 30 FPS). With LO-RANSAC the seed-6
         /// highway's young map slid along the bas-relief ambiguity (its yaw 18° off by frame
         /// 37, ATE 0.96 %, marker error 20.1 px); with the factors 0.39 %, 3.57 px. On 24 480²
         /// drives (seeds 1–8, `can_speed`): ATE mean 0.27 → 0.23 %, median 0.18 → 0.19 %,
@@ -322,7 +322,11 @@ impl BranchConfig {
         /// marker error mean 4.98 → 4.21 px, median 3.56 → 3.18 px, worst 20.1 → 11.0 px;
         /// online frame-to-frame rotation error mean 0.16 → 0.14°, worst 0.34 → 0.26°.
         /// Worse by more than 0.05 %: seed-4 urban 0.11 → 0.16 %, seed-8 urban 0.17 →
-        /// 0.25 %, seed-7 highway. MEASURED_DEFAULT
+        /// 0.25 %, seed-7 highway. Without scale (seeds 1–5) it is mixed: ATE mean 1.21 →
+        /// 1.17 %, worst 5.12 → 3.56 % (the seed-1, -2 and -4 highways 2.3 / 3.5 / 5.1 → 1.7
+        /// / 2.7 / 3.5 %), but median 0.41 → 0.49 % and worse on 9 of 15 (urban and garage
+        /// drives by 0.05–0.4 %; ≤ 0.5 % on 8 → 8); self-check failures on two drives either
+        /// way (the seed-2 highway's gone, the seed-5 highway's back).
         const EXTRA_CABIN_ROTATION_PRIOR_DEG: f64 = 0.2;
         /// Cabin branch: the homography's ambiguity ratio, ORB-SLAM's `ReconstructH` 0.75
         /// (the world keeps 0.7). With 0.7 the 1408² highway's cabin map started only at

@@ -23,6 +23,18 @@ fn tracking_holds_and_lockstep_is_deterministic() {
         assert!(x == y, "{f} differs between two lock-step runs");
     }
     assert_eq!(a["branches"], b["branches"]);
+    // The world branch's local BAs hold its rotation to the cabin branch's (the tracking
+    // group hands the world stage the cabin's pose of each frame); the cabin gets none.
+    let factors = |ctx: &str| {
+        a["counters"][format!("slam.{ctx}.cabin_rotation_factors")]
+            .as_u64()
+            .unwrap()
+    };
+    assert!(
+        factors("extra") > 0,
+        "no cabin rotation factor in the world's local BAs"
+    );
+    assert_eq!(factors("intra"), 0);
     // Initialisation bounds, frames before the map (with or without a rotation-only pose).
     // World: the issue's goal (0.5 s). Cabin: what the branch achieves today on this drive
     // (19 frames; the goal of 15 is open, see issue 5's note), and its rotation-only poses

@@ -480,6 +480,10 @@ impl Stage for SlamStage {
         stats.count(&format!("slam.{n}.relocalisations"), s.relocalisations);
         stats.count(&format!("slam.{n}.new_maps"), s.new_maps);
         stats.count(&format!("slam.{n}.maps_continued"), s.maps_continued);
+        stats.count(
+            &format!("slam.{n}.cabin_rotation_factors"),
+            s.cabin_rotation_factors,
+        );
         stats.count(&format!("slam.{n}.keyframes"), s.keyframes);
         stats.count(
             &format!("slam.{n}.self_check_failures"),

@@ -445,6 +445,8 @@ pub struct BranchStats {
     pub maps_continued: u64,
     /// Keyframes inserted.
     pub keyframes: u64,
+    /// Cabin rotation factors added to the local BAs (`cabin_rotation_prior_deg`).
+    pub cabin_rotation_factors: u64,
     /// Self-check failures (checks, not frames).
     pub self_check_failures: u64,
     /// Maps rescaled to metres by the ArUco marker (`metric_scale = "aruco"`).

@@ -78,6 +78,8 @@ pub struct LocalMapper {
     ba_scratch: BaScratch,
     /// Points fused so far.
     pub fused: u64,
+    /// Cabin rotation factors added to local BAs so far (`cabin_rotation_prior`).
+    pub cabin_rotation_factors: u64,
     /// Points created so far.
     pub created: u64,
     /// Points culled so far.
@@ -171,9 +173,10 @@ impl LocalMapper {
                     super::distance_prior::add_distance_priors(&mut ba, map, speed, dp);
                 }
                 if let Some(sigma) = cfg.cabin_rotation_prior_rad {
-                    super::cabin_rotation_prior::add_cabin_rotation_priors(
-                        &mut ba, map, cabin, sigma,
-                    );
+                    self.cabin_rotation_factors +=
+                        super::cabin_rotation_prior::add_cabin_rotation_priors(
+                            &mut ba, map, cabin, sigma,
+                        ) as u64;
                 }
                 ba
             })

@@ -379,6 +379,7 @@ impl SlamBranch {
                     None
                 }
             };
+            self.stats.cabin_rotation_factors = self.mapper.cabin_rotation_factors;
             let mut left = None;
             if let (Some(job), Some(th)) = (job, self.mapping_thread.as_mut()) {
                 let frame = self.frame_index;

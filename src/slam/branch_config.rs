@@ -326,7 +326,9 @@ impl BranchConfig {
         /// 1.17 %, worst 5.12 → 3.56 % (the seed-1, -2 and -4 highways 2.3 / 3.5 / 5.1 → 1.7
         /// / 2.7 / 3.5 %), but median 0.41 → 0.49 % and worse on 9 of 15 (urban and garage
         /// drives by 0.05–0.4 %; ≤ 0.5 % on 8 → 8); self-check failures on two drives either
-        /// way (the seed-2 highway's gone, the seed-5 highway's back).
+        /// way (the seed-2 highway's gone, the seed-5 highway's back). Other σ on the 24
+        /// drives (`can_speed`): 0.1° ATE mean 0.25 %, worst 1.08 %, ≤ 0.5 % on 23; 0.4° mean
+        /// 1.42 %, worst 29.0 % (the seed-8 highway both times: 0.60 % at 0.2°).
         const EXTRA_CABIN_ROTATION_PRIOR_DEG: f64 = 0.2;
         /// Cabin branch: the homography's ambiguity ratio, ORB-SLAM's `ReconstructH` 0.75
         /// (the world keeps 0.7). With 0.7 the 1408² highway's cabin map started only at

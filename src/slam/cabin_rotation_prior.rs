@@ -99,22 +99,8 @@ pub fn add_cabin_rotation_priors(
     if sigma_rad.is_nan() || sigma_rad <= 0.0 {
         return 0;
     }
-    let mut cams: Vec<(i64, usize)> = ba
-        .cam_ids
-        .iter()
-        .enumerate()
-        .filter_map(|(ci, id)| map.keyframes.get(id).map(|k| (k.t_ns, ci)))
-        .collect();
-    cams.sort_unstable();
     let mut n = 0;
-    for w in cams.windows(2) {
-        let ((ta, a), (tb, b)) = (w[0], w[1]);
-        if ba.prob.fixed[a] && ba.prob.fixed[b] {
-            continue;
-        }
-        if (tb - ta) as f64 / 1e9 > MAX_PAIR_DT_S {
-            continue;
-        }
+    for (ta, a, tb, b) in ba.consecutive_pairs(map, MAX_PAIR_DT_S) {
         let (Some((ma, ra)), Some((mb, rb))) = (cabin.at(ta), cabin.at(tb)) else {
             continue;
         };

@@ -104,6 +104,25 @@ impl LocalMapper {
 const NO_POINT: MpId = MpId::MAX;
 
 impl LocalBa {
+    /// Consecutive keyframes (by time) among the problem's cameras, not both fixed, at most
+    /// `max_dt_s` apart: `(t_a, pose a, t_b, pose b)`, for the factors between poses
+    /// (`distance_prior`, `cabin_rotation_prior`).
+    pub fn consecutive_pairs(&self, map: &Map, max_dt_s: f64) -> Vec<(i64, usize, i64, usize)> {
+        let mut cams: Vec<(i64, usize)> = self
+            .cam_ids
+            .iter()
+            .enumerate()
+            .filter_map(|(ci, id)| map.keyframes.get(id).map(|k| (k.t_ns, ci)))
+            .collect();
+        cams.sort_unstable();
+        cams.windows(2)
+            .map(|w| (w[0].0, w[0].1, w[1].0, w[1].1))
+            .filter(|&(ta, a, tb, b)| {
+                !(self.prob.fixed[a] && self.prob.fixed[b]) && (tb - ta) as f64 / 1e9 <= max_dt_s
+            })
+            .collect()
+    }
+
     /// Adds the points of a deferred triangulation to the problem (ids bound later by
     /// [`LocalBa::bind_new_points`]).
     pub(super) fn add_new_points(&mut self, tri: &Triangulation, pyramid: &ScalePyramid) {

@@ -7,6 +7,7 @@
 
 use super::*;
 use crate::features::{Descriptor, Features, Keypoint};
+use crate::slam::cabin_rotation_prior::CabinRotations;
 use crate::slam::frame::Frame;
 use crate::slam::mapping_thread::MappingThread;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
@@ -120,18 +121,10 @@ fn map_after(deferred: bool, bundle_adjust: bool) -> (Map, u64) {
     let mut mapper = LocalMapper::default();
     let cfg = config(bundle_adjust);
     let speed = SpeedLog::default();
+    let cabin = CabinRotations::default();
     if deferred {
         let mut job = mapper
-            .process_front(
-                &mut map,
-                2,
-                &cam,
-                &pyramid,
-                &cfg,
-                &speed,
-                &Default::default(),
-                true,
-            )
+            .process_front(&mut map, 2, &cam, &pyramid, &cfg, &speed, &cabin, true)
             .expect("a job for a keyframe with neighbours");
         assert!(job.tri.as_ref().is_some_and(|t| !t.done));
         assert_eq!(job.ba.is_some(), bundle_adjust);
@@ -150,15 +143,7 @@ fn map_after(deferred: bool, bundle_adjust: bool) -> (Map, u64) {
         }
         mapper.process_back(&mut map, 2, &cfg);
     } else {
-        mapper.process(
-            &mut map,
-            2,
-            &cam,
-            &pyramid,
-            &cfg,
-            &speed,
-            &Default::default(),
-        );
+        mapper.process(&mut map, 2, &cam, &pyramid, &cfg, &speed, &cabin);
     }
     (map, mapper.created)
 }

@@ -181,9 +181,12 @@ pub struct FeaturesConfig {
     pub intra_budget: usize,
     /// Feature budget of the exterior context (extF).
     pub extra_budget: usize,
-    /// Pyramid levels.
-    pub levels: u8,
-    /// Scale between levels.
+    /// Pyramid levels of the cabin's features, the lowest ones of the pyramid (the
+    /// `[slam.intra]` branch's scale pyramid follows). See `Default` for the measured default.
+    pub intra_levels: u8,
+    /// Pyramid levels of the exterior's features (ORB-SLAM: 8; `[slam.extra]` follows).
+    pub extra_levels: u8,
+    /// Scale between levels (both branches' scale pyramids follow).
     pub scale_factor: f32,
     /// FAST threshold.
     pub fast_threshold: u8,
@@ -200,6 +203,22 @@ pub struct FeaturesConfig {
     pub pixel_centres: bool,
 }
 
+/// Default [`FeaturesConfig::intra_levels`]. The head stays at one distance from the cabin,
+/// so the upper levels only add coarse keypoints: with all 8, half the cabin's tracked
+/// points were on levels 3–7, their reprojection RMS 1.2–3.0 px against 0.7 px on level 0
+/// (480² seed-2 highway). Measured on the 24 480² drives of `scripts/slam-seeds`, seeds 1–8
+/// with `can_speed` (session 18; cabin marker error at 1408 px mean / median / worst, drives
+/// ≤ 0.5 px, rotation worst, drives whose 6-DoF map starts within 15 frames): 8 levels
+/// 1.44 / 0.73 / 14.75 px, 3, 1.09°, 23; 5: 1.21 / 0.73 / 8.51 px, 3, 0.91°, 22; 4: 1.03 /
+/// 0.72 / 3.51 px, 2, 0.82°, 18; **3: 0.75 / 0.67 / 2.07 px, 5, 0.28° (24 of 24 ≤ 0.3°),
+/// 17**; 2: 1.14 / 0.66 / 10.06 px, 7, 2.29°, 19. With fewer levels the cabin's two-view
+/// initialisation waits longer for its 0.5° of parallax (the cabin's first motion is 1–6 mm;
+/// on the 8-level features most initialisations took a motion 20–110° off the true one), but
+/// its rotation-only poses cover the wait: 0 frames without a pose on 22 of 24 drives (was 0
+/// on 4). The 0.4° parallax that would start the maps as early (23 of 24) gave 4.37 / 0.86 /
+/// 69.2 px. Each setting has a drive or two whose young map goes astray (2: the seed-7
+/// highway, 4: the seed-3 garage), so the ranking between neighbours is partly luck.
+pub const DEFAULT_INTRA_LEVELS: u8 = 3;
 /// Default [`FeaturesConfig::intra_subpixel_max_px`]. Measured on the 15 480² drives of
 /// `scripts/slam-seeds` (anti-aliased renders, `can_speed`, session 14): with 1 px the cabin's
 /// rotation error is 0.19° mean (14 of 15 ≤ 0.3°) and its marker error 1.43 px; with 3 px
@@ -217,7 +236,8 @@ impl Default for FeaturesConfig {
         FeaturesConfig {
             intra_budget: 1000,
             extra_budget: 1000,
-            levels: 8,
+            intra_levels: DEFAULT_INTRA_LEVELS,
+            extra_levels: 8,
             scale_factor: 1.2,
             fast_threshold: 20,
             edge_margin_px: 4.0,
@@ -369,6 +389,14 @@ impl Config {
             let mut base =
                 toml::Table::try_from(BranchConfig::for_context(ctx)).map_err(|e| e.to_string())?;
             for (k, v) in user {
+                if k == "levels" || k == "scale_factor" {
+                    return Err(format!(
+                        "slam.{}.{k}: the branch's scale pyramid is its features' (set \
+                         [features] {}_levels and scale_factor)",
+                        ctx.name(),
+                        ctx.name()
+                    ));
+                }
                 base.insert(k.clone(), v.clone());
             }
             let merged: BranchConfig = base
@@ -399,6 +427,14 @@ impl Config {
         }
         if self.runtime.queue_capacity == 0 {
             return Err("runtime.queue_capacity must be at least 1".into());
+        }
+        for (key, l) in [
+            ("intra_levels", self.features.intra_levels),
+            ("extra_levels", self.features.extra_levels),
+        ] {
+            if !(1..=16).contains(&l) {
+                return Err(format!("features.{key} = {l} must be 1..=16"));
+            }
         }
         if !(self.runtime.budget_ms.is_finite() && self.runtime.budget_ms >= 0.0) {
             return Err(format!(
@@ -562,6 +598,23 @@ mod tests {
             BranchConfig::for_context(crate::Context::Extra)
         );
         assert!(Config::parse("[slam.extra]\nfeatures = \"many\"\n", "x").is_err());
+    }
+
+    #[test]
+    fn the_branch_pyramids_are_set_in_features_only() {
+        let c = Config::parse("[features]\nintra_levels = 3\n", "x").unwrap();
+        assert_eq!((c.features.intra_levels, c.features.extra_levels), (3, 8));
+        for text in [
+            "[slam.intra]\nlevels = 4\n",
+            "[slam.extra]\nscale_factor = 1.3\n",
+        ] {
+            let e = Config::parse(text, "x").unwrap_err();
+            assert!(e.msg.contains("[features]"), "{e}");
+        }
+        let e = Config::parse("[features]\nextra_levels = 0\n", "x").unwrap_err();
+        assert!(e.msg.contains("features.extra_levels"), "{e}");
+        let e = Config::parse("[features]\nlevels = 8\n", "x").unwrap_err();
+        assert!(e.msg.contains("levels"), "{e}");
     }
 
     #[test]

@@ -50,6 +50,10 @@ const DEFAULT_CELL_CAP: u32 = 1;
 pub struct OrbOptions {
     /// Pyramid levels (ORB-SLAM: 8).
     pub levels: u8,
+    /// Per context (as `subpixel_max_px`), the levels its features come from, the lowest
+    /// ones; 0 = all `levels`. A context whose camera stays at one distance from its scene
+    /// (the cabin) gains nothing from the upper levels but their coarser keypoints.
+    pub context_levels: [u8; 2],
     /// Scale between pyramid levels (ORB-SLAM: 1.2).
     pub scale_factor: f32,
     /// FAST threshold (OpenCV and ORB-SLAM initial: 20).
@@ -81,6 +85,7 @@ impl Default for OrbOptions {
     fn default() -> Self {
         OrbOptions {
             levels: 8,
+            context_levels: [0; 2],
             scale_factor: 1.2,
             fast_threshold: 20,
             edge_margin_px: 4.0,
@@ -99,6 +104,12 @@ impl OrbOptions {
         if !(1..=16).contains(&self.levels) {
             return Err(format!(
                 "features.orb.levels = {}: expected 1..=16",
+                self.levels
+            ));
+        }
+        if let Some(l) = self.context_levels.iter().find(|l| **l > self.levels) {
+            return Err(format!(
+                "features.orb.context_levels: {l} levels for a context, above the pyramid's {}",
                 self.levels
             ));
         }
@@ -201,6 +212,14 @@ impl OrbExtractor {
         &self.opts
     }
 
+    /// Levels context `ctx` (0 or 1) takes its features from.
+    pub fn context_levels(&self, ctx: usize) -> usize {
+        match self.opts.context_levels[ctx] {
+            0 => self.scales.len(),
+            l => usize::from(l).min(self.scales.len()),
+        }
+    }
+
     /// Extracts both contexts' features of `gray` (`CV_8UC1`) in one pass: `masks` are inV^α
     /// and extV^α (`CV_8UC1`, non-zero = in; an empty `Mat` = context off), `budgets` the
     /// per-context feature budgets, `out` [intra, extra] (cleared first, capacity kept).
@@ -220,6 +239,7 @@ impl OrbExtractor {
             gray.typ()
         );
         let (rows, cols) = (gray.rows(), gray.cols());
+        let ctx_levels = [self.context_levels(0), self.context_levels(1)];
         let mut used = [false; 2];
         for (c, m) in masks.iter().enumerate() {
             used[c] = budgets[c] > 0
@@ -268,7 +288,8 @@ impl OrbExtractor {
             level_map(&mut self.col_map, img.cols, s, mcols);
             level_map(&mut self.row_map, img.rows, s, mrows);
             let (col_map, row_map) = (&self.col_map, &self.row_map);
-            let [m0, m1] = [views[0].map(|v| v.data), views[1].map(|v| v.data)];
+            let live = |c: usize| views[c].filter(|_| l < ctx_levels[c]).map(|v| v.data);
+            let [m0, m1] = [live(0), live(1)];
             self.fast.detect(
                 img,
                 lmask,
@@ -310,7 +331,7 @@ impl OrbExtractor {
                     margin: self.opts.edge_margin_px,
                 };
                 self.sel.choose(
-                    &mut self.cands,
+                    &mut self.cands[..ctx_levels[ctx]],
                     &self.pyr,
                     &self.scales,
                     &self.opts,

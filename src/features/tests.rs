@@ -80,6 +80,50 @@ fn both_contexts_keep_budget_and_stay_off_mask_edges() {
 }
 
 #[test]
+fn a_context_takes_its_features_from_its_own_levels() {
+    // The cabin on the lowest 3 levels, the exterior on all 8: each keeps its budget, the
+    // cabin's keypoints all come from levels 0–2 and the exterior still uses the upper ones.
+    let (gray, intra, extra) = test_frame(480).unwrap();
+    let opts = OrbOptions {
+        context_levels: [3, 0],
+        ..OrbOptions::default()
+    };
+    let mut ex = OrbExtractor::new(&opts).unwrap();
+    assert_eq!((ex.context_levels(0), ex.context_levels(1)), (3, 8));
+    let mut out = [Features::default(), Features::default()];
+    ex.extract_contexts(&gray, [&intra, &extra], [400, 300], &mut out)
+        .unwrap();
+    assert!(
+        out[0].len() > 300 && out[0].len() <= 400,
+        "intra {}",
+        out[0].len()
+    );
+    assert!(
+        out[1].len() > 200 && out[1].len() <= 300,
+        "extra {}",
+        out[1].len()
+    );
+    let top = |f: &Features| f.keypoints.iter().map(|k| k.octave).max().unwrap_or(0);
+    assert_eq!(top(&out[0]), 2, "cabin keypoints beyond its 3 levels");
+    assert!(top(&out[1]) >= 5, "exterior kept to level {}", top(&out[1]));
+    // Level 0 gets a larger share when fewer levels split the budget.
+    let l0 = out[0].keypoints.iter().filter(|k| k.octave == 0).count();
+    assert!(
+        l0 * 3 > out[0].len(),
+        "level 0 holds {l0} of {}",
+        out[0].len()
+    );
+    // More levels for a context than the pyramid has is refused, naming the key.
+    let bad = OrbOptions {
+        context_levels: [9, 0],
+        ..OrbOptions::default()
+    };
+    assert!(OrbExtractor::new(&bad)
+        .err()
+        .is_some_and(|e| e.to_string().contains("context_levels")));
+}
+
+#[test]
 fn single_mask_trait_call_and_empty_masks() {
     let (gray, intra, _) = test_frame(240).unwrap();
     let mut ex = OrbExtractor::new(&OrbOptions::default()).unwrap();

@@ -275,7 +275,8 @@ impl FeaturesStage {
     pub fn new(cfg: &Config, ladder: Arc<DegradeLadder>) -> anyhow::Result<Self> {
         let f = &cfg.features;
         let opts = OrbOptions {
-            levels: f.levels,
+            levels: f.intra_levels.max(f.extra_levels),
+            context_levels: [f.intra_levels, f.extra_levels],
             scale_factor: f.scale_factor,
             fast_threshold: f.fast_threshold,
             edge_margin_px: f.edge_margin_px,
@@ -420,10 +421,13 @@ impl SlamStage {
         camera: &crate::geometry::Camera,
         out: &std::path::Path,
     ) -> anyhow::Result<Self> {
-        let mut bc = match ctx {
-            crate::Context::Intra => cfg.slam.intra.clone(),
-            crate::Context::Extra => cfg.slam.extra.clone(),
+        let (mut bc, levels) = match ctx {
+            crate::Context::Intra => (cfg.slam.intra.clone(), cfg.features.intra_levels),
+            crate::Context::Extra => (cfg.slam.extra.clone(), cfg.features.extra_levels),
         };
+        // The branch's scale pyramid is its context's features' (`FeaturesStage`).
+        bc.levels = usize::from(levels);
+        bc.scale_factor = f64::from(cfg.features.scale_factor);
         // Lock-step promises byte-identical outputs: a background BA applied "when ready"
         // depends on thread timing, so in lock-step it is applied at a fixed frame instead.
         if cfg.runtime.mode == crate::config::Mode::Lockstep
@@ -462,10 +466,15 @@ impl Stage for SlamStage {
         if let Some(v) = p.vehicle.speed_mps {
             self.branch.observe_speed(p.frame.t_ns, v);
         }
-        // The tracking group runs the cabin branch first: its pose of this frame is there.
+        // The tracking group runs the cabin branch first: its pose of this frame is there,
+        // 6-DoF or rotation-only (`cabin_rotation_prior`).
         if self.ctx == crate::Context::Extra {
             let cabin = &p.track[crate::Context::Intra.index()];
-            if let (crate::slam::TrackingState::Ok, Some(pose)) = (cabin.state, &cabin.pose) {
+            if let (
+                crate::slam::TrackingState::Ok | crate::slam::TrackingState::RotationOnly,
+                Some(pose),
+            ) = (cabin.state, &cabin.pose)
+            {
                 self.branch
                     .observe_cabin_pose(p.frame.t_ns, cabin.map_id, pose);
             }

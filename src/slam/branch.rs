@@ -359,8 +359,13 @@ impl SlamBranch {
             return Ok(false);
         }
         tracing::debug!(
-            "{}: init: {npts} points, motion {heading:.1}° off the optical axis",
-            self.name
+            "{}: init: {npts} points, motion {heading:.1}° off the optical axis \
+             (frames at {} and {} ns, direction {:?}, rotation {:?})",
+            self.name,
+            reference.t_ns,
+            self.cur.t_ns,
+            res.t21.translation.vector.normalize().as_slice(),
+            res.t21.rotation.scaled_axis().as_slice()
         );
         // Scale: median depth 1, or the CAN distance between the two frames.
         let mut depths: Vec<f64> = res.points.iter().flatten().map(|p| p.z).collect();

@@ -31,9 +31,11 @@ pub enum MetricScale {
 pub struct BranchConfig {
     /// Feature budget the runtime should ask the extractor for (ORB-SLAM: 1000–2000).
     pub features: usize,
-    /// ORB pyramid scale factor (must match the extractor).
+    /// ORB pyramid scale factor (the extractor's: the runtime sets it from `[features]`
+    /// and refuses it in `[slam.*]`).
     pub scale_factor: f64,
-    /// ORB pyramid levels (must match the extractor).
+    /// ORB pyramid levels (the extractor's for this context: the runtime sets it from
+    /// `[features] intra_levels` / `extra_levels` and refuses it in `[slam.*]`).
     pub levels: usize,
     /// Least features in a frame to attempt initialisation.
     pub init_min_features: usize,
@@ -328,7 +330,10 @@ impl BranchConfig {
         /// drives by 0.05–0.4 %; ≤ 0.5 % on 8 → 8); self-check failures on two drives either
         /// way (the seed-2 highway's gone, the seed-5 highway's back). Other σ on the 24
         /// drives (`can_speed`): 0.1° ATE mean 0.25 %, worst 1.08 %, ≤ 0.5 % on 23; 0.4° mean
-        /// 1.42 %, worst 29.0 % (the seed-8 highway both times: 0.60 % at 0.2°).
+        /// 1.42 %, worst 29.0 % (the seed-8 highway both times: 0.60 % at 0.2°). Session 18:
+        /// the cabin's rotation-only poses before its map count too; on the 24 drives (cabin
+        /// unchanged, 8 levels) ATE mean 0.23 → 0.22 %, worst 0.60 → 0.50 %, ≤ 0.5 % on 22
+        /// → 23, marker error mean 4.21 → 4.13 px.
         const EXTRA_CABIN_ROTATION_PRIOR_DEG: f64 = 0.2;
         /// Cabin branch: the homography's ambiguity ratio, ORB-SLAM's `ReconstructH` 0.75
         /// (the world keeps 0.7). With 0.7 the 1408² highway's cabin map started only at

@@ -11,6 +11,11 @@
 //! Huber kernel as the reprojection factors: it holds where the car drives straight and
 //! gives way where it turns (its residual then is the car's turn).
 //!
+//! The cabin's rotation-only poses (before its map, `rotation_only`) count as well: a
+//! rotation chain and the map that grows from it share one frame and one map id (a broken
+//! chain takes a new id). A world map that starts before the cabin's would otherwise get no
+//! factor in its first, most ambiguous local BAs.
+//!
 //! Under the left update `R ← exp(ω) R`: `e ≈ e₀ + ω_b − C_ab ω_a`, so
 //! `∂e/∂(ω, v)_a = [−C_ab, 0]`, `∂e/∂(ω, v)_b = [I, 0]`.
 

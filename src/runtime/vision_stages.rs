@@ -516,3 +516,24 @@ impl Stage for SlamStage {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn each_branch_takes_its_scale_pyramid_from_its_features() {
+        let cfg = Config::parse("[features]\nintra_levels = 2\nscale_factor = 1.3\n", "x")
+            .expect("a valid config");
+        let cam = crate::geometry::Camera::pinhole(480, 480, 240.0, 240.0, 239.5, 239.5);
+        let dir = std::env::temp_dir();
+        let levels = |ctx| {
+            let s = SlamStage::new(&cfg, ctx, &cam, &dir).expect("a branch");
+            let c = s.branch.config();
+            (c.levels, c.scale_factor)
+        };
+        let sf = f64::from(1.3f32);
+        assert_eq!(levels(crate::Context::Intra), (2, sf));
+        assert_eq!(levels(crate::Context::Extra), (8, sf));
+    }
+}

@@ -27,24 +27,28 @@ fn mask_distance_ok(mask: &Mat, k: &Keypoint, r: f32) -> bool {
     true
 }
 
+/// Both contexts of the test frame with budgets 400 (cabin) and 300 (exterior), each
+/// asserted to nearly fill its budget without exceeding it.
+fn extract_400_300(opts: &OrbOptions, gray: &Mat, intra: &Mat, extra: &Mat) -> [Features; 2] {
+    let mut ex = OrbExtractor::new(opts).unwrap();
+    let mut out = [Features::default(), Features::default()];
+    ex.extract_contexts(gray, [intra, extra], [400, 300], &mut out)
+        .unwrap();
+    for (c, budget) in [(0, 400), (1, 300)] {
+        let n = out[c].len();
+        assert!(
+            n > budget - 100 && n <= budget,
+            "context {c}: {n} of {budget}"
+        );
+    }
+    out
+}
+
 #[test]
 fn both_contexts_keep_budget_and_stay_off_mask_edges() {
     let (gray, intra, extra) = test_frame(480).unwrap();
     let opts = OrbOptions::default();
-    let mut ex = OrbExtractor::new(&opts).unwrap();
-    let mut out = [Features::default(), Features::default()];
-    ex.extract_contexts(&gray, [&intra, &extra], [400, 300], &mut out)
-        .unwrap();
-    assert!(
-        out[0].len() > 300 && out[0].len() <= 400,
-        "intra {}",
-        out[0].len()
-    );
-    assert!(
-        out[1].len() > 200 && out[1].len() <= 300,
-        "extra {}",
-        out[1].len()
-    );
+    let out = extract_400_300(&opts, &gray, &intra, &extra);
     for (c, m) in [&intra, &extra].into_iter().enumerate() {
         assert_eq!(out[c].keypoints.len(), out[c].descriptors.len());
         let mut bad = 0;
@@ -88,21 +92,9 @@ fn a_context_takes_its_features_from_its_own_levels() {
         context_levels: [3, 0],
         ..OrbOptions::default()
     };
-    let mut ex = OrbExtractor::new(&opts).unwrap();
+    let ex = OrbExtractor::new(&opts).unwrap();
     assert_eq!((ex.context_levels(0), ex.context_levels(1)), (3, 8));
-    let mut out = [Features::default(), Features::default()];
-    ex.extract_contexts(&gray, [&intra, &extra], [400, 300], &mut out)
-        .unwrap();
-    assert!(
-        out[0].len() > 300 && out[0].len() <= 400,
-        "intra {}",
-        out[0].len()
-    );
-    assert!(
-        out[1].len() > 200 && out[1].len() <= 300,
-        "extra {}",
-        out[1].len()
-    );
+    let out = extract_400_300(&opts, &gray, &intra, &extra);
     let top = |f: &Features| f.keypoints.iter().map(|k| k.octave).max().unwrap_or(0);
     assert_eq!(top(&out[0]), 2, "cabin keypoints beyond its 3 levels");
     assert!(top(&out[1]) >= 5, "exterior kept to level {}", top(&out[1]));

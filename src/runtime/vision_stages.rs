@@ -503,6 +503,7 @@ impl Stage for SlamStage {
             &format!("slam.{n}.can_scale_corrections"),
             s.can_scale_corrections,
         );
+        stats.count(&format!("slam.{n}.can_pose_priors"), s.can_pose_priors);
         stats.count(
             &format!("slam.{n}.metric"),
             u64::from(self.branch.is_metric()),

@@ -7,6 +7,14 @@ use super::self_check::SelfCheckConfig;
 use crate::context_kind::Context;
 use serde::{Deserialize, Serialize};
 
+/// Default relative σ of a CAN distance factor. Measured on the 24 480² drives (seeds 1–8,
+/// session 19, with `can_tracking_prior`), world ATE mean / median / worst, drives ≤ 0.5 %:
+/// 0.05 gave 0.19 / 0.17 / 0.43 %, 24; 0.02 0.15 / 0.14 / 0.28 %, 24; 0.01 with an absolute
+/// σ of 0.02 m 0.14 / 0.13 / 0.26 %, 24. Without the tracking factor 0.02 alone gave 0.25 /
+/// 0.19 / 1.01 %, 22. 0.02 keeps room for a real CAN's error (tyre radius, sample-and-hold
+/// latency under acceleration) that the synthetic CAN does not have.
+pub const CAN_DISTANCE_REL_SIGMA: f64 = 0.02;
+
 /// How a branch gets a metric scale (off by default: the map unit is the median scene depth
 /// at initialisation).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -150,7 +158,17 @@ pub struct BranchConfig {
     /// that its recent keyframe distances match CAN's (`can_scale`). On by default (acts
     /// only with `can_speed`).
     pub can_scale_correction: bool,
-    /// Relative σ of a CAN distance factor.
+    /// `metric_scale = "can_speed"`: also hold each tracked frame's step from the last frame,
+    /// along the motion model's direction, to the CAN distance in its pose-only optimisation
+    /// (`distance_prior::CentrePrior`, the same σ as the BA's factors), as the BA holds its
+    /// keyframes'. On by default (acts only with `can_speed`). Measured on the 24 480²
+    /// drives (seeds 1–8, session 19), world ATE mean / median / worst, drives ≤ 0.5 %:
+    /// without it 0.23 / 0.18 / 0.83 %, 22 (the seed-8 highway's map shrank ×0.6 in 30
+    /// frames while a bus hid the near side of the road and the head glanced left); with
+    /// it 0.19 / 0.17 / 0.43 %, 24. A distance-only form (`‖C − c₀‖ = d`) drove the seed-8
+    /// highway in reverse (1.7 %).
+    pub can_tracking_prior: bool,
+    /// Relative σ of a CAN distance factor (BA and tracking). [`CAN_DISTANCE_REL_SIGMA`].
     pub can_distance_rel_sigma: f64,
     /// Absolute σ of a CAN distance factor, metres.
     pub can_distance_abs_sigma_m: f64,
@@ -211,7 +229,8 @@ impl Default for BranchConfig {
             metric_scale: MetricScale::None,
             can_distance_prior: true,
             can_scale_correction: true,
-            can_distance_rel_sigma: 0.05,
+            can_tracking_prior: true,
+            can_distance_rel_sigma: CAN_DISTANCE_REL_SIGMA,
             can_distance_abs_sigma_m: 0.05,
             aruco_dictionary: "DICT_4X4_50".to_string(),
             aruco_id: None,
@@ -460,4 +479,6 @@ pub struct BranchStats {
     pub metric_rescales: u64,
     /// Periodic CAN scale corrections applied (`can_scale_correction`).
     pub can_scale_corrections: u64,
+    /// Tracked frames whose pose held a CAN step factor (`can_tracking_prior`).
+    pub can_pose_priors: u64,
 }

@@ -46,6 +46,57 @@ pub struct DistancePriorConfig {
     pub abs_sigma_m: f64,
 }
 
+/// The factor's form in pose-only tracking (`BranchConfig::can_tracking_prior`): the step
+/// from the last frame's camera centre `c₀` along the motion model's direction `û` is the
+/// CAN distance `d` since it, `e = ûᵀ (C − c₀) − d`. Far scenery constrains one frame's
+/// forward translation weakly. The distance alone, `‖C − c₀‖ = d`, is blind to the sign:
+/// started just behind `c₀`, it pushed the step backwards, and the motion model then drove
+/// the world branch in reverse (synthetic seed-8 highway); along `û` it is linear and keeps
+/// the car going the way it went.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CentrePrior {
+    /// Fixed camera centre `c₀` (map units = metres).
+    pub centre: Vector3<f64>,
+    /// Unit direction `û` of the predicted step (map frame).
+    pub dir: Vector3<f64>,
+    /// Measured distance along it.
+    pub d: f64,
+    /// Information 1/σ².
+    pub inv_sigma2: f64,
+}
+
+impl CentrePrior {
+    /// The factor for distance `d` from `centre` along `dir` (normalised here; `None` when
+    /// it has no length), whitened as the BA's ([`information`]).
+    pub fn new(
+        centre: Vector3<f64>,
+        dir: Vector3<f64>,
+        d: f64,
+        cfg: &DistancePriorConfig,
+    ) -> Option<Self> {
+        let n = dir.norm();
+        (n.is_finite() && n > 1e-12).then(|| CentrePrior {
+            centre,
+            dir: dir / n,
+            d,
+            inv_sigma2: information(d, cfg),
+        })
+    }
+
+    /// Residual `e` and its Jacobian over `(ω, v)` of the free pose `tcw` (`δC = −Rᵀ δv`).
+    pub fn linearise(&self, tcw: &Isometry3<f64>) -> (f64, Vector6<f64>) {
+        let e = self.dir.dot(&(centre(tcw) - self.centre)) - self.d;
+        let r = tcw.rotation * self.dir;
+        (e, Vector6::new(0.0, 0.0, 0.0, -r.x, -r.y, -r.z))
+    }
+}
+
+/// Information `1/σ²` of a CAN distance `d`, `σ = rel · d + abs`.
+pub fn information(d: f64, cfg: &DistancePriorConfig) -> f64 {
+    let sigma = cfg.rel_sigma * d + cfg.abs_sigma_m;
+    1.0 / (sigma * sigma).max(1e-12)
+}
+
 /// Residual `e` and Jacobians (6-vectors over `(ω, v)` of `a` and `b`) of a factor; `None`
 /// when the two centres coincide.
 pub fn linearise(
@@ -53,9 +104,7 @@ pub fn linearise(
     o: &DistObs,
 ) -> Option<(f64, Vector6<f64>, Vector6<f64>)> {
     let (pa, pb) = (poses.get(o.a)?, poses.get(o.b)?);
-    let ca = centre(pa);
-    let cb = centre(pb);
-    let diff = ca - cb;
+    let diff = centre(pa) - centre(pb);
     let n = diff.norm();
     if n.is_nan() || n <= 1e-9 {
         return None;
@@ -76,7 +125,8 @@ pub fn chi2(poses: &[Isometry3<f64>], o: &DistObs) -> f64 {
     }
 }
 
-fn centre(tcw: &Isometry3<f64>) -> Vector3<f64> {
+/// Camera centre `C = −Rᵀ t` of a world→camera pose.
+pub fn centre(tcw: &Isometry3<f64>) -> Vector3<f64> {
     -(tcw.rotation.inverse() * tcw.translation.vector)
 }
 
@@ -97,12 +147,11 @@ pub fn add_distance_priors(
         if d.is_nan() || d < MIN_PAIR_DIST_M {
             continue;
         }
-        let sigma = cfg.rel_sigma * d + cfg.abs_sigma_m;
         ba.prob.dist.push(DistObs {
             a,
             b,
             d,
-            inv_sigma2: 1.0 / (sigma * sigma).max(1e-12),
+            inv_sigma2: information(d, cfg),
         });
         n += 1;
     }
@@ -140,5 +189,20 @@ mod tests {
             let (eb, _, _) = linearise(&p, &o).unwrap();
             assert!(((eb - e) / h - jb[k]).abs() < 1e-5, "b {k}");
         }
+        // The pose-only form: along a direction, against a fixed centre.
+        let cfg = DistancePriorConfig {
+            rel_sigma: 0.05,
+            abs_sigma_m: 0.05,
+        };
+        let prior =
+            CentrePrior::new(centre(&poses[1]), Vector3::new(0.2, -0.1, 1.0), o.d, &cfg).unwrap();
+        let (e, j) = prior.linearise(&poses[0]);
+        for k in 0..6 {
+            let mut d = Vector6::zeros();
+            d[k] = h;
+            let (ep, _) = prior.linearise(&apply_left(&poses[0], &d));
+            assert!(((ep - e) / h - j[k]).abs() < 1e-5, "pose-only {k}");
+        }
+        assert!(CentrePrior::new(Vector3::zeros(), Vector3::zeros(), 1.0, &cfg).is_none());
     }
 }

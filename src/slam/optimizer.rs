@@ -104,6 +104,19 @@ pub fn optimize_pose(
     obs: &[PoseObs],
     outlier: &mut [bool],
 ) -> usize {
+    optimize_pose_with(camera, tcw, obs, outlier, None)
+}
+
+/// [`optimize_pose`] with an optional metric step factor on the camera centre (CAN speed,
+/// `distance_prior::CentrePrior`), under the Huber kernel in every round; it is never
+/// classified as an outlier.
+pub fn optimize_pose_with(
+    camera: &Camera,
+    tcw: &mut Isometry3<f64>,
+    obs: &[PoseObs],
+    outlier: &mut [bool],
+    prior: Option<&super::distance_prior::CentrePrior>,
+) -> usize {
     if obs.len() < 3 {
         return 0;
     }
@@ -137,6 +150,12 @@ pub fn optimize_pose(
             }
             if n < 3 {
                 break;
+            }
+            if let Some(p) = prior {
+                let (e, j) = p.linearise(tcw);
+                let w = p.inv_sigma2 * huber_weight(e * e * p.inv_sigma2);
+                h += j * j.transpose() * w;
+                b -= j * e * w;
             }
             let Some(d) = h.cholesky().map(|c| c.solve(&b)) else {
                 tracing::trace!("pose-only: cholesky failed with {n} observations");
@@ -649,6 +668,64 @@ mod tests {
         assert!(outl[..20].iter().all(|o| *o));
         let d = est.inverse() * truth;
         assert!(d.translation.vector.norm() < 1e-6 && d.rotation.angle() < 1e-6);
+    }
+
+    #[test]
+    fn a_can_distance_holds_the_forward_translation_that_far_points_leave_loose() {
+        use super::super::distance_prior::{CentrePrior, DistancePriorConfig};
+        // Far scenery (1–2 km) seen with 1 px of noise: a 1 m step forward moves its
+        // projections by ~0.1 px, so the points alone leave the step barely observed.
+        let c = cam();
+        let mut s = 777u64;
+        let mut r = || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((s >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+        };
+        let pts: Vec<Vector3<f64>> = (0..40)
+            .map(|_| {
+                let z = 1500.0 + 500.0 * r();
+                Vector3::new(r() * 0.5 * z, r() * 0.3 * z, z)
+            })
+            .collect();
+        // Camera centre at (0, 0, 1): world→camera translation −1 along z.
+        let truth = Isometry3::translation(0.0, 0.0, -1.0);
+        let obs: Vec<PoseObs> = pts
+            .iter()
+            .map(|p| {
+                let px = c
+                    .project(&(truth * nalgebra::Point3::from(*p)).coords)
+                    .unwrap();
+                PoseObs {
+                    point: *p,
+                    px: Point2::new(px.x + r(), px.y + r()),
+                    inv_sigma2: 1.0,
+                }
+            })
+            .collect();
+        // The forward step found, starting from a motion model that predicted 0.8 m.
+        let step_error = |prior: Option<&CentrePrior>| {
+            let mut est = Isometry3::translation(0.0, 0.0, -0.8);
+            let mut outl = vec![false; obs.len()];
+            let n = optimize_pose_with(&c, &mut est, &obs, &mut outl, prior);
+            assert!(n >= 35, "inliers {n}");
+            let centre = -(est.rotation.inverse() * est.translation.vector);
+            (centre.z - 1.0).abs()
+        };
+        let cfg = DistancePriorConfig {
+            rel_sigma: 0.05,
+            abs_sigma_m: 0.05,
+        };
+        // The motion model's direction, a little off the true one.
+        let prior = CentrePrior::new(Vector3::zeros(), Vector3::new(0.02, 0.0, 1.0), 1.0, &cfg)
+            .expect("the direction has a length");
+        let (loose, held) = (step_error(None), step_error(Some(&prior)));
+        assert!(held < 0.05, "with the CAN distance: {held} m off");
+        assert!(
+            loose > 3.0 * held,
+            "points alone {loose} m off, with CAN {held} m"
+        );
     }
 
     #[test]

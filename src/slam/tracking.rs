@@ -4,10 +4,12 @@
 //! keyframes and their points, frustum test, projection search, second pose optimisation);
 //! keyframe decision (ORB-SLAM's monocular rules) and synchronous local mapping.
 
+use super::branch::MetricScale;
 use super::branch::SlamBranch;
+use super::distance_prior::{centre, CentrePrior, DistancePriorConfig};
 use super::map::{KfId, Map, MpId};
 use super::matcher::{search_from_last, search_keyframe, search_local, Candidate};
-use super::optimizer::{optimize_pose, PoseObs};
+use super::optimizer::{optimize_pose_with, PoseObs};
 use nalgebra::Point2;
 
 /// Window (px at level 0) when projecting the last frame's points (ORB-SLAM monocular: 15).
@@ -40,6 +42,14 @@ const KF_MIN_INLIERS: usize = 15;
 /// frame becomes a keyframe whatever its baseline (`keyframe_min_baseline_ratio`), so that
 /// tracking that is running out of points gets new ones.
 const KF_WEAK_TRACKING_RATIO: f64 = 0.5;
+
+/// CAN pose prior (`can_tracking_prior`): frames further apart than this (s) get none.
+const CAN_PRIOR_MAX_DT_S: f64 = 0.5;
+/// CAN pose prior: below this CAN distance since the last frame (m) there is none (a car
+/// standing still: the distance carries no scale and the direction is undefined).
+const CAN_PRIOR_MIN_DIST_M: f64 = 0.05;
+/// CAN pose prior: least motion-model step, as a fraction of the CAN distance.
+const CAN_PRIOR_MIN_MODEL_STEP: f64 = 0.25;
 
 /// Reused buffers for tracking (no per-frame allocation after warm-up).
 #[derive(Clone, Debug, Default)]
@@ -86,6 +96,15 @@ impl SlamBranch {
         if self.cur.len() < MIN_FRAME_INLIERS {
             return false;
         }
+        let ok = self.track_frame_steps();
+        if ok && self.can_prior_used {
+            self.stats.can_pose_priors += 1;
+        }
+        ok
+    }
+
+    fn track_frame_steps(&mut self) -> bool {
+        self.can_prior_used = false;
         let mut ok = false;
         if let Some(v) = self.velocity {
             ok = self.track_motion_model(v);
@@ -176,7 +195,16 @@ impl SlamBranch {
         }
         s.outl.clear();
         s.outl.resize(s.obs.len(), false);
-        let n = optimize_pose(&self.camera, &mut self.cur.tcw, &s.obs, &mut s.outl);
+        let prior = self.can_pose_prior();
+        self.can_prior_used |= prior.is_some();
+        let s = &mut self.scratch;
+        let n = optimize_pose_with(
+            &self.camera,
+            &mut self.cur.tcw,
+            &s.obs,
+            &mut s.outl,
+            prior.as_ref(),
+        );
         for (k, &i) in s.obs_kp.iter().enumerate() {
             self.cur.outlier[i] = false;
             if s.outl[k] {
@@ -189,6 +217,40 @@ impl SlamBranch {
             }
         }
         n
+    }
+
+    /// The CAN step factor on the current frame's centre (`can_tracking_prior`): from the
+    /// last frame's centre along the motion model's step, when that frame was tracked on
+    /// this map (a velocity exists), the map is metric from CAN, the car moved, and the
+    /// motion model's step is at least `CAN_PRIOR_MIN_MODEL_STEP` of CAN's (below, its
+    /// direction is noise: a car pulling away).
+    fn can_pose_prior(&self) -> Option<CentrePrior> {
+        if !(self.cfg.can_tracking_prior
+            && self.metric
+            && self.cfg.metric_scale == MetricScale::CanSpeed)
+        {
+            return None;
+        }
+        let v = self.velocity.as_ref()?;
+        let (t0, t1) = (self.last.t_ns, self.cur.t_ns);
+        if t1 <= t0 || (t1 - t0) as f64 / 1e9 > CAN_PRIOR_MAX_DT_S {
+            return None;
+        }
+        let d = self.speed.distance(t0, t1)?;
+        if d.is_nan() || d < CAN_PRIOR_MIN_DIST_M {
+            return None;
+        }
+        let c0 = centre(&self.last.tcw);
+        let step = centre(&(v * self.last.tcw)) - c0;
+        let len = step.norm();
+        if len.is_nan() || len < CAN_PRIOR_MIN_MODEL_STEP * d {
+            return None;
+        }
+        let cfg = DistancePriorConfig {
+            rel_sigma: self.cfg.can_distance_rel_sigma,
+            abs_sigma_m: self.cfg.can_distance_abs_sigma_m,
+        };
+        CentrePrior::new(c0, step, d, &cfg)
     }
 
     /// Local map tracking; `th` widens the search window. `true` when enough inliers.

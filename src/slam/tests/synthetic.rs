@@ -981,3 +981,93 @@ fn a_new_cabin_map_starts_at_its_own_origin_when_the_view_changed_too_much() {
         "the new chain's first pose is its origin: {first:?}"
     );
 }
+
+/// Camera→world pose at frame `k` of a fast straight drive (1 m a frame, 30 m/s) past far
+/// scenery, with a small lateral weave.
+fn far_drive_pose(k: usize) -> Isometry3<f64> {
+    let t = k as f64 / 30.0;
+    Isometry3::from_parts(
+        Translation3::new(0.4 * (1.3 * t).sin(), 0.0, k as f64),
+        UnitQuaternion::from_euler_angles(0.0, 0.02 * (0.9 * t).sin(), 0.0),
+    )
+}
+
+/// Frames of the far drive in which the near scenery is hidden (a lorry passing alongside
+/// hid the near side of the road on the synthetic seed-8 highway).
+const FAR_ONLY: std::ops::Range<usize> = 50..70;
+
+/// Online step-length error (RMS, m, over `FAR_ONLY`) of a metric (`can_speed`) world
+/// branch on the far drive, and the frames whose pose held a CAN step factor.
+fn far_drive_step_error(can_tracking_prior: bool) -> (f64, u64) {
+    let cam = camera();
+    // Near scenery (5–40 m) builds a good metric map; the far one (300–1500 m) alone barely
+    // moves with a 1 m step.
+    let full = scene_with(3000, 11, |r| {
+        if r.uniform() < 0.7 {
+            Vector3::new(r.range(-15.0, 15.0), r.range(-4.0, 3.0), r.range(5.0, 40.0))
+        } else {
+            Vector3::new(
+                r.range(-400.0, 400.0),
+                r.range(-30.0, 15.0),
+                r.range(300.0, 1500.0),
+            )
+        }
+    });
+    let mut far = Scene {
+        points: Vec::new(),
+        descs: Vec::new(),
+        octaves: Vec::new(),
+    };
+    for i in 0..full.points.len() {
+        if full.points[i].z >= 300.0 {
+            far.points.push(full.points[i]);
+            far.descs.push(full.descs[i]);
+            far.octaves.push(full.octaves[i]);
+        }
+    }
+    let cfg = BranchConfig {
+        metric_scale: crate::slam::MetricScale::CanSpeed,
+        can_tracking_prior,
+        ..BranchConfig::default()
+    };
+    let mut b = SlamBranch::new("extra", Context::Extra, cam.clone(), cfg).unwrap();
+    let mut rng = Rng::new(5);
+    let gray = opencv::core::Mat::default();
+    let mut f = Features::default();
+    let mut out = TrackOutput::default();
+    let mut last: Option<(usize, Vector3<f64>)> = None;
+    let (mut se, mut n) = (0.0, 0);
+    for k in 0..90 {
+        let t_ns = k as i64 * 33_333_333;
+        let sc = if FAR_ONLY.contains(&k) { &far } else { &full };
+        render(sc, &cam, &far_drive_pose(k), &mut rng, &mut f);
+        b.observe_speed(t_ns, 30.0);
+        b.track(t_ns, &gray, &f, &mut out).unwrap();
+        let pose = out.pose.filter(|_| out.state == TrackingState::Ok);
+        if let (Some(p), Some((j, c))) = (pose, last) {
+            if j + 1 == k && FAR_ONLY.contains(&k) {
+                let gt = (far_drive_pose(k).translation.vector
+                    - far_drive_pose(j).translation.vector)
+                    .norm();
+                se += ((p.translation.vector - c).norm() - gt).powi(2);
+                n += 1;
+            }
+        }
+        last = pose.map(|p| (k, p.translation.vector));
+    }
+    assert!(b.is_metric(), "the map never took CAN's scale");
+    assert!(n >= 15, "only {n} steps tracked on the far scenery");
+    ((se / n as f64).sqrt(), b.stats().can_pose_priors)
+}
+
+#[test]
+fn can_speed_holds_the_step_length_that_far_scenery_leaves_loose() {
+    let (held, priors) = far_drive_step_error(true);
+    let (loose, none) = far_drive_step_error(false);
+    eprintln!("step error with the CAN factor {held:.3} m ({priors} frames), without {loose:.3} m");
+    assert_eq!(none, 0, "a factor without can_tracking_prior");
+    assert!(priors >= 60, "{priors} frames held a CAN step factor");
+    // Measured: 0.08 m with it, 0.15 m without (σ of a 1 m step: 0.07 m).
+    assert!(held < 0.1, "step error {held} m with the CAN factor");
+    assert!(loose > 1.5 * held, "without: {loose} m, with: {held} m");
+}

@@ -17,6 +17,10 @@ use std::collections::VecDeque;
 
 /// Nanoseconds per second.
 const NS: f64 = 1e9;
+/// Longest time a speed sample is held when integrating a distance (s): the vehicle
+/// state's staleness limit, after which its speed is unknown.
+pub const SPEED_MAX_HOLD_S: f64 = crate::vehicle::config::SPEED_MAX_AGE_S;
+
 /// Speed samples kept (≈ 10 s at 100 Hz).
 const SPEED_LOG_CAP: usize = 1024;
 
@@ -74,7 +78,8 @@ impl SpeedLog {
     }
 
     /// Distance travelled between `t0` and `t1` (sample-and-hold integration); `None`
-    /// without samples covering the start.
+    /// without samples covering the start, or when a sample would be held longer than
+    /// [`SPEED_MAX_HOLD_S`] within the span (CAN gone: its last speed is no distance).
     pub fn distance(&self, t0: i64, t1: i64) -> Option<f64> {
         if t1 <= t0 {
             return None;
@@ -83,12 +88,16 @@ impl SpeedLog {
         if first.0 > t0 {
             return None;
         }
+        let max_hold = (SPEED_MAX_HOLD_S * NS) as i64;
         let mut d = 0.0;
         for (k, &(t, v)) in self.samples.iter().enumerate() {
             let next = self.samples.get(k + 1).map(|s| s.0).unwrap_or(i64::MAX);
             let a = t.max(t0);
             let b = next.min(t1);
             if b > a {
+                if b - t > max_hold {
+                    return None;
+                }
                 d += v * (b - a) as f64 / NS;
             }
         }
@@ -286,6 +295,9 @@ mod tests {
         log.push(1_000_000_000, 20.0);
         let d = log.distance(0, 2_000_000_000).unwrap();
         assert!((d - 30.0).abs() < 1e-9);
+        // CAN gone after 1 s: its last speed is held at most SPEED_MAX_HOLD_S.
+        assert!(log.distance(1_500_000_000, 2_500_000_000).is_none());
+        assert!(log.distance(0, 500_000_000).is_some());
         let _ = Vector3::<f64>::zeros();
     }
 }

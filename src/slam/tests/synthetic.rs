@@ -992,7 +992,7 @@ fn far_drive_pose(k: usize) -> Isometry3<f64> {
     )
 }
 
-/// Frames of the far drive in which the near scenery is hidden (a lorry passing alongside
+/// Frames of the far drive in which the near scenery is hidden (a bus passing on the left
 /// hid the near side of the road on the synthetic seed-8 highway).
 const FAR_ONLY: std::ops::Range<usize> = 50..70;
 

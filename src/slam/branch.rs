@@ -227,6 +227,14 @@ impl SlamBranch {
         self.self_check.last
     }
 
+    /// σ of the CAN distance factors (local BA and tracking).
+    pub(super) fn can_distance_config(&self) -> super::distance_prior::DistancePriorConfig {
+        super::distance_prior::DistancePriorConfig {
+            rel_sigma: self.cfg.can_distance_rel_sigma,
+            abs_sigma_m: self.cfg.can_distance_abs_sigma_m,
+        }
+    }
+
     pub(super) fn local_mapping_config(&self) -> LocalMappingConfig {
         LocalMappingConfig {
             triangulation_neighbours: self.cfg.triangulation_neighbours,
@@ -241,10 +249,7 @@ impl SlamBranch {
             distance_prior: (self.cfg.can_distance_prior
                 && self.metric
                 && self.cfg.metric_scale == MetricScale::CanSpeed)
-                .then_some(super::distance_prior::DistancePriorConfig {
-                    rel_sigma: self.cfg.can_distance_rel_sigma,
-                    abs_sigma_m: self.cfg.can_distance_abs_sigma_m,
-                }),
+                .then(|| self.can_distance_config()),
             cabin_rotation_prior_rad: (self.cfg.cabin_rotation_prior_deg > 0.0)
                 .then(|| self.cfg.cabin_rotation_prior_deg.to_radians()),
         }

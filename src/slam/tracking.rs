@@ -6,7 +6,7 @@
 
 use super::branch::MetricScale;
 use super::branch::SlamBranch;
-use super::distance_prior::{centre, CentrePrior, DistancePriorConfig};
+use super::distance_prior::{centre, CentrePrior};
 use super::map::{KfId, Map, MpId};
 use super::matcher::{search_from_last, search_keyframe, search_local, Candidate};
 use super::optimizer::{optimize_pose_with, PoseObs};
@@ -246,11 +246,7 @@ impl SlamBranch {
         if len.is_nan() || len < CAN_PRIOR_MIN_MODEL_STEP * d {
             return None;
         }
-        let cfg = DistancePriorConfig {
-            rel_sigma: self.cfg.can_distance_rel_sigma,
-            abs_sigma_m: self.cfg.can_distance_abs_sigma_m,
-        };
-        CentrePrior::new(c0, step, d, &cfg)
+        CentrePrior::new(c0, step, d, &self.can_distance_config())
     }
 
     /// Local map tracking; `th` widens the search window. `true` when enough inliers.

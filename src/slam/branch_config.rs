@@ -163,9 +163,10 @@ pub struct BranchConfig {
     /// (`distance_prior::CentrePrior`, the same σ as the BA's factors), as the BA holds its
     /// keyframes'. On by default (acts only with `can_speed`). Measured on the 24 480²
     /// drives (seeds 1–8, session 19), world ATE mean / median / worst, drives ≤ 0.5 %:
-    /// without it 0.23 / 0.18 / 0.83 %, 22 (on the seed-8 highway the world's steps fell to
-    /// 40–60 % of the car's for ten frames while a bus passing on the left hid the near side
-    /// of the road); with it 0.19 / 0.17 / 0.43 %, 24 (with σ 0.02: 0.15 / 0.14 / 0.28 %).
+    /// without it 0.23 / 0.18 / 0.83 %, 22 (the seed-8 highway's map 4–11 % short at five
+    /// CAN checks in a row during a glance; with σ 0.02 its steps fell to 40–60 % of the
+    /// car's for ten frames while a bus passing on the left hid the near side of the road);
+    /// with it 0.19 / 0.17 / 0.43 %, 24 (with σ 0.02: 0.15 / 0.14 / 0.28 %).
     /// A distance-only form (`‖C − c₀‖ = d`) drove the seed-8 highway in reverse (1.7 %).
     pub can_tracking_prior: bool,
     /// Relative σ of a CAN distance factor (BA and tracking). [`CAN_DISTANCE_REL_SIGMA`].

@@ -71,8 +71,9 @@ pub struct SlamBranch {
     pub(super) chain: Option<RotationChain>,
     /// Whether the current frame got a rotation-only pose (in `cur.tcw`).
     pub(super) rot_only_frame: bool,
-    /// Whether the frame being tracked held a CAN step factor (`can_tracking_prior`).
-    pub(super) can_prior_used: bool,
+    /// The CAN step factor of the frame being tracked (`can_tracking_prior`; `None` outside
+    /// `track_frame`, so relocalisation gets none).
+    pub(super) can_prior: Option<super::distance_prior::CentrePrior>,
     /// Buffers of the rotation-only estimate.
     pub(super) rot_scratch: super::rotation_only::RotationScratch,
     /// `new_map_continues`: the last tracked frame before tracking was lost, until a map
@@ -188,7 +189,7 @@ impl SlamBranch {
             final_traj,
             chain: None,
             rot_only_frame: false,
-            can_prior_used: false,
+            can_prior: None,
             rot_scratch: Default::default(),
             continuation: None,
             continuation_base: None,

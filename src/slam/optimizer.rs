@@ -627,14 +627,18 @@ mod tests {
         Camera::pinhole(640, 480, 500.0, 500.0, 320.0, 240.0)
     }
 
-    fn cloud(n: usize) -> Vec<Vector3<f64>> {
-        let mut s = 12345u64;
-        let mut r = || {
+    /// Deterministic uniform numbers in [−1, 1) from `seed` (an LCG).
+    fn uniform_pm1(mut s: u64) -> impl FnMut() -> f64 {
+        move || {
             s = s
                 .wrapping_mul(6364136223846793005)
                 .wrapping_add(1442695040888963407);
             ((s >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
-        };
+        }
+    }
+
+    fn cloud(n: usize) -> Vec<Vector3<f64>> {
+        let mut r = uniform_pm1(12345);
         (0..n)
             .map(|_| Vector3::new(r() * 2.0, r() * 1.5, 4.0 + r()))
             .collect()
@@ -672,17 +676,11 @@ mod tests {
 
     #[test]
     fn a_can_distance_holds_the_forward_translation_that_far_points_leave_loose() {
-        use super::super::distance_prior::{CentrePrior, DistancePriorConfig};
+        use super::super::distance_prior::{centre, CentrePrior, DistancePriorConfig};
         // Far scenery (1–2 km) seen with 1 px of noise: a 1 m step forward moves its
         // projections by ~0.1 px, so the points alone leave the step barely observed.
         let c = cam();
-        let mut s = 777u64;
-        let mut r = || {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            ((s >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
-        };
+        let mut r = uniform_pm1(777);
         let pts: Vec<Vector3<f64>> = (0..40)
             .map(|_| {
                 let z = 1500.0 + 500.0 * r();
@@ -710,8 +708,7 @@ mod tests {
             let mut outl = vec![false; obs.len()];
             let n = optimize_pose_with(&c, &mut est, &obs, &mut outl, prior);
             assert!(n >= 35, "inliers {n}");
-            let centre = -(est.rotation.inverse() * est.translation.vector);
-            (centre.z - 1.0).abs()
+            (centre(&est).z - 1.0).abs()
         };
         let cfg = DistancePriorConfig {
             rel_sigma: 0.05,

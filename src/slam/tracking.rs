@@ -96,15 +96,18 @@ impl SlamBranch {
         if self.cur.len() < MIN_FRAME_INLIERS {
             return false;
         }
+        // Its inputs (the last frame, the motion model, CAN) stay fixed while this frame is
+        // tracked: built once for every pose optimisation below.
+        self.can_prior = self.can_pose_prior();
         let ok = self.track_frame_steps();
-        if ok && self.can_prior_used {
+        if ok && self.can_prior.is_some() {
             self.stats.can_pose_priors += 1;
         }
+        self.can_prior = None;
         ok
     }
 
     fn track_frame_steps(&mut self) -> bool {
-        self.can_prior_used = false;
         let mut ok = false;
         if let Some(v) = self.velocity {
             ok = self.track_motion_model(v);
@@ -195,15 +198,12 @@ impl SlamBranch {
         }
         s.outl.clear();
         s.outl.resize(s.obs.len(), false);
-        let prior = self.can_pose_prior();
-        self.can_prior_used |= prior.is_some();
-        let s = &mut self.scratch;
         let n = optimize_pose_with(
             &self.camera,
             &mut self.cur.tcw,
             &s.obs,
             &mut s.outl,
-            prior.as_ref(),
+            self.can_prior.as_ref(),
         );
         for (k, &i) in s.obs_kp.iter().enumerate() {
             self.cur.outlier[i] = false;

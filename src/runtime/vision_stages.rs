@@ -504,6 +504,7 @@ impl Stage for SlamStage {
             s.can_scale_corrections,
         );
         stats.count(&format!("slam.{n}.can_pose_priors"), s.can_pose_priors);
+        stats.count(&format!("slam.{n}.patch_refinements"), s.patch_refinements);
         stats.count(
             &format!("slam.{n}.metric"),
             u64::from(self.branch.is_metric()),

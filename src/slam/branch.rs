@@ -83,6 +83,8 @@ pub struct SlamBranch {
     /// grows from (the rotation chain's first frame, or the initialisation reference
     /// without one), when its rotation from the last tracked frame was measured.
     pub(super) continuation_base: Option<Isometry3<f64>>,
+    /// `patch_refinement`: the images the matches are aligned against (`None` when off).
+    pub(super) patch: Option<Box<super::patch_align::PatchImages>>,
 }
 
 /// Where a lost map left off (`new_map_continues`).
@@ -193,6 +195,9 @@ impl SlamBranch {
             rot_scratch: Default::default(),
             continuation: None,
             continuation_base: None,
+            patch: cfg
+                .patch_refinement
+                .then(|| Box::new(super::patch_align::PatchImages::default())),
             cfg,
         }
         .with_local_mapping_thread()
@@ -412,6 +417,10 @@ impl SlamBranch {
         self.cur.outlier.iter_mut().for_each(|o| *o = false);
         let kf0 = self.map.add_keyframe(&ref_frame);
         let kf1 = self.map.add_keyframe(&self.cur);
+        if let Some(p) = self.patch.as_mut() {
+            p.keep_for_keyframe(&self.map, kf0, true);
+            p.keep_for_keyframe(&self.map, kf1, false);
+        }
         // The initial reference frame is the map's first keyframe: its pose is computed (the
         // origin, refined by every BA that follows), so the final-map trajectory has it too.
         // The rotation-only poses of the chain join the final-map trajectory on the first
@@ -486,6 +495,9 @@ impl SlamBranch {
     fn set_init_reference(&mut self, rot: Option<nalgebra::UnitQuaternion<f64>>) {
         let mut f = self.init_ref.take().unwrap_or_default();
         f.clone_from(&self.cur);
+        if let Some(p) = self.patch.as_mut() {
+            p.keep_current_as_init_ref();
+        }
         self.init_prev.clear();
         self.init_prev
             .extend(f.keypoints.iter().map(|k| Point2::new(k.x, k.y)));
@@ -673,6 +685,9 @@ impl Tracker for SlamBranch {
         self.apply_marker_scale();
         self.correct_can_scale();
         self.cur.load(t_ns, features, &self.camera);
+        if let Some(p) = self.patch.as_mut() {
+            p.set_current(gray);
+        }
         self.rot_only_frame = false;
         match self.state {
             TrackingState::NotInitialised | TrackingState::RotationOnly => {

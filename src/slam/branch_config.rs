@@ -188,6 +188,13 @@ pub struct BranchConfig {
     /// delay (3 s at 30 FPS and 300 inliers: 0.4 MB); about 0.1 ms a frame. Off in
     /// [`BranchConfig::default`]; the cabin's 3 s is measured in `for_context`.
     pub final_pose_refinement_s: f64,
+    /// Before the last pose-only optimisation of a tracked frame, each match is moved to
+    /// where the patch around its map point's observation in the reference keyframe fits
+    /// the frame best (`patch_align`: an affine-warped 9 × 9 patch, Lucas–Kanade on a
+    /// shift and a brightness offset); a frame that becomes a keyframe keeps the aligned
+    /// positions. Keeps one grey image per keyframe of the current map. Off in
+    /// [`BranchConfig::default`]; measured in `for_context`.
+    pub patch_refinement: bool,
     /// Self-check (item 8).
     pub self_check: SelfCheckConfig,
 }
@@ -237,6 +244,7 @@ impl Default for BranchConfig {
             aruco_id: None,
             aruco_side_m: 0.0,
             final_pose_refinement_s: 0.0,
+            patch_refinement: false,
             self_check: SelfCheckConfig::default(),
         }
     }
@@ -422,6 +430,23 @@ impl BranchConfig {
         /// branch; all 23 are unchanged. The world keeps its own origin: a car moves metres
         /// between the last pose and a new map, and it was not measured.
         const INTRA_NEW_MAP_CONTINUES: bool = true;
+        /// Cabin branch: matches are aligned on their reference keyframe's patch
+        /// (`patch_refinement`). The cabin's per-frame pose jitter (0.05° and 0.6 mm per
+        /// frame, white) is what its keypoints' errors predict through the pose-only
+        /// optimisation: a keypoint tracked to the next frame was 0.60 px RMS per axis off
+        /// the ground truth's motion on the same level, 0.96 px across adjacent levels
+        /// (480² seed-1 urban); aligned, the median error fell from 0.50 to 0.22 px
+        /// (0.97 → 0.22 px across levels). Measured on the 24 480² drives of seeds 1–8
+        /// (`can_speed`): cabin marker error at 1408 px mean 0.75 → 0.58 px, median 0.67 →
+        /// 0.57 px, worst 2.07 → 1.04 px, ≤ 0.5 px on 5 → 7 of 24 (better on 17, worse on 7
+        /// by 0.05–0.23 px: the seed-3 drives, seed-5 garage, seed-6 urban, seed-7 urban and
+        /// highway), rotation mean 0.09 → 0.07°, worst 0.28 → 0.17°; the world's figures
+        /// move only through the cabin rotation factors (ATE 0.15 / 0.15 / 0.22 %, 24 of
+        /// 24). Doubling the σ of the matches that did not align gave a better median
+        /// (0.52 px, 10 of 24 ≤ 0.5 px) but a worse mean and worst (0.62 / 1.32 px) and one
+        /// world drive over 0.5 %. The world keeps it off: not measured there (its matches
+        /// span many pyramid levels and far scenery changes scale between keyframes).
+        const INTRA_PATCH_REFINEMENT: bool = true;
         let base = BranchConfig {
             init_min_parallax_deg: INIT_PARALLAX_DEG,
             init_try_other_model: true,
@@ -434,6 +459,7 @@ impl BranchConfig {
                 keyframe_min_baseline_ratio: INTRA_KEYFRAME_MIN_BASELINE_RATIO,
                 final_pose_refinement_s: INTRA_FINAL_POSE_REFINEMENT_S,
                 new_map_continues: INTRA_NEW_MAP_CONTINUES,
+                patch_refinement: INTRA_PATCH_REFINEMENT,
                 ..base
             },
             Context::Extra => BranchConfig {
@@ -480,6 +506,8 @@ pub struct BranchStats {
     pub metric_rescales: u64,
     /// Periodic CAN scale corrections applied (`can_scale_correction`).
     pub can_scale_corrections: u64,
+    /// Matches moved by patch alignment (`patch_refinement`).
+    pub patch_refinements: u64,
     /// Tracked frames whose pose held a CAN step factor (`can_tracking_prior`).
     pub can_pose_priors: u64,
 }

@@ -16,6 +16,7 @@ pub mod mapping_thread;
 pub mod marker_scale;
 pub mod matcher;
 pub mod optimizer;
+pub mod patch_align;
 pub mod relocalization;
 pub mod rotation_only;
 pub mod self_check;

@@ -300,6 +300,7 @@ impl SlamBranch {
             &mut self.scratch.idx,
         );
         self.scratch.cands = cands;
+        self.refine_matches();
         let n = self.optimise_current();
         tracing::trace!(
             "{} frame {}: local map {} kfs {} pts {} cands -> {n} inliers (ref kf {:?})",
@@ -404,6 +405,9 @@ impl SlamBranch {
         ));
         if !self.mapping_busy() && self.need_keyframe() {
             let kf = self.map.add_keyframe(&self.cur);
+            if let Some(p) = self.patch.as_mut() {
+                p.keep_for_keyframe(&self.map, kf, false);
+            }
             tracing::trace!(
                 "{} frame {}: keyframe {kf}",
                 self.name,

@@ -192,8 +192,8 @@ pub struct BranchConfig {
     /// where the patch around its map point's observation in the reference keyframe fits
     /// the frame best (`patch_align`: an affine-warped 9 × 9 patch, Lucas–Kanade on a
     /// shift and a brightness offset); a frame that becomes a keyframe keeps the aligned
-    /// positions. Keeps one grey image per keyframe of the current map. Off in
-    /// [`BranchConfig::default`]; measured in `for_context`.
+    /// positions. Keeps one grey image per keyframe of the current map. Off by default in
+    /// both branches; measured (accuracy and cost) in `for_context`.
     pub patch_refinement: bool,
     /// Self-check (item 8).
     pub self_check: SelfCheckConfig,
@@ -430,8 +430,14 @@ impl BranchConfig {
         /// branch; all 23 are unchanged. The world keeps its own origin: a car moves metres
         /// between the last pose and a new map, and it was not measured.
         const INTRA_NEW_MAP_CONTINUES: bool = true;
-        /// Cabin branch: matches are aligned on their reference keyframe's patch
-        /// (`patch_refinement`). The cabin's per-frame pose jitter (0.05° and 0.6 mm per
+        /// Cabin branch: whether matches are aligned on their reference keyframe's patch
+        /// (`patch_refinement`). **Off for now, for its cost**: on the seed-1 urban drive
+        /// the cabin stage's median went from 2.3–2.6 ms to 21–23 ms a frame, and the
+        /// run's CPU rose by 3.3 s over 300 frames (11 ms a frame; `/usr/bin/time`, this
+        /// 2-core machine, a build running beside it). Where the time goes has not been
+        /// found: `perf` puts the alignment's own sampling at about 3–4 ms a frame, and the
+        /// cabin made 50 keyframes instead of 35 on the seed-8 urban drive. Turn it on with
+        /// `[slam.intra] patch_refinement = true` where the accuracy is worth it. The cabin's per-frame pose jitter (0.05° and 0.6 mm per
         /// frame, white) is what its keypoints' errors predict through the pose-only
         /// optimisation: a keypoint tracked to the next frame was 0.60 px RMS per axis off
         /// the ground truth's motion on the same level, 0.96 px across adjacent levels
@@ -446,7 +452,7 @@ impl BranchConfig {
         /// (0.52 px, 10 of 24 ≤ 0.5 px) but a worse mean and worst (0.62 / 1.32 px) and one
         /// world drive over 0.5 %. The world keeps it off: not measured there (its matches
         /// span many pyramid levels and far scenery changes scale between keyframes).
-        const INTRA_PATCH_REFINEMENT: bool = true;
+        const INTRA_PATCH_REFINEMENT: bool = false;
         let base = BranchConfig {
             init_min_parallax_deg: INIT_PARALLAX_DEG,
             init_try_other_model: true,

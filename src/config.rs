@@ -534,12 +534,12 @@ mod tests {
         assert_eq!(c.slam.intra.final_pose_refinement_s, 0.0);
         assert_eq!(Config::default().slam.intra.final_pose_refinement_s, 3.0);
         assert_eq!(Config::default().slam.extra.final_pose_refinement_s, 0.0);
-        // Patch alignment of the matches is opt-in (its cost); a table turns it on.
-        assert!(!Config::default().slam.intra.patch_refinement);
+        // Patch alignment of the matches in the cabin only; a table can turn it off.
+        assert!(Config::default().slam.intra.patch_refinement);
         assert!(!Config::default().slam.extra.patch_refinement);
-        let c = Config::parse("[slam.intra]\npatch_refinement = true\n", "x")
+        let c = Config::parse("[slam.intra]\npatch_refinement = false\n", "x")
             .expect("patch_refinement is a slam key");
-        assert!(c.slam.intra.patch_refinement);
+        assert!(!c.slam.intra.patch_refinement);
         // A new map continues the lost one's frame in the cabin only.
         assert!(Config::default().slam.intra.new_map_continues);
         assert!(!Config::default().slam.extra.new_map_continues);

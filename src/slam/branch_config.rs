@@ -192,8 +192,8 @@ pub struct BranchConfig {
     /// where the patch around its map point's observation in the reference keyframe fits
     /// the frame best (`patch_align`: an affine-warped 9 × 9 patch, Lucas–Kanade on a
     /// shift and a brightness offset); a frame that becomes a keyframe keeps the aligned
-    /// positions. Keeps one grey image per keyframe of the current map. Off by default in
-    /// both branches; measured (accuracy and cost) in `for_context`.
+    /// positions. Keeps one grey image per keyframe of the current map. Off in
+    /// [`BranchConfig::default`]; the cabin's default is measured in `for_context`.
     pub patch_refinement: bool,
     /// Self-check (item 8).
     pub self_check: SelfCheckConfig,
@@ -430,14 +430,8 @@ impl BranchConfig {
         /// branch; all 23 are unchanged. The world keeps its own origin: a car moves metres
         /// between the last pose and a new map, and it was not measured.
         const INTRA_NEW_MAP_CONTINUES: bool = true;
-        /// Cabin branch: whether matches are aligned on their reference keyframe's patch
-        /// (`patch_refinement`). **Off for now, for its cost**: on the seed-1 urban drive
-        /// the cabin stage's median went from 2.3–2.6 ms to 21–23 ms a frame, and the
-        /// run's CPU rose by 3.3 s over 300 frames (11 ms a frame; `/usr/bin/time`, this
-        /// 2-core machine, a build running beside it). Where the time goes has not been
-        /// found: `perf` puts the alignment's own sampling at about 3–4 ms a frame, and the
-        /// cabin made 50 keyframes instead of 35 on the seed-8 urban drive. Turn it on with
-        /// `[slam.intra] patch_refinement = true` where the accuracy is worth it. The cabin's per-frame pose jitter (0.05° and 0.6 mm per
+        /// Cabin branch: matches are aligned on their reference keyframe's patch
+        /// (`patch_refinement`). The cabin's per-frame pose jitter (0.05° and 0.6 mm per
         /// frame, white) is what its keypoints' errors predict through the pose-only
         /// optimisation: a keypoint tracked to the next frame was 0.60 px RMS per axis off
         /// the ground truth's motion on the same level, 0.96 px across adjacent levels
@@ -446,13 +440,21 @@ impl BranchConfig {
         /// (`can_speed`): cabin marker error at 1408 px mean 0.75 → 0.58 px, median 0.67 →
         /// 0.57 px, worst 2.07 → 1.04 px, ≤ 0.5 px on 5 → 7 of 24 (better on 17, worse on 7
         /// by 0.05–0.23 px: the seed-3 drives, seed-5 garage, seed-6 urban, seed-7 urban and
-        /// highway), rotation mean 0.09 → 0.07°, worst 0.28 → 0.17°; the world's figures
-        /// move only through the cabin rotation factors (ATE 0.15 / 0.15 / 0.22 %, 24 of
-        /// 24). Doubling the σ of the matches that did not align gave a better median
-        /// (0.52 px, 10 of 24 ≤ 0.5 px) but a worse mean and worst (0.62 / 1.32 px) and one
-        /// world drive over 0.5 %. The world keeps it off: not measured there (its matches
-        /// span many pyramid levels and far scenery changes scale between keyframes).
-        const INTRA_PATCH_REFINEMENT: bool = false;
+        /// highway), rotation mean 0.09 → 0.07°, worst 0.28 → 0.17°; the world moves only
+        /// through the cabin rotation factors (ATE 0.15 / 0.15 / 0.22 %, 24 of 24). On the
+        /// 1408² seed-1 drives the cabin's marker error went 0.33 / 0.29 / 0.37 → 0.39 /
+        /// 0.37 / 0.39 px (urban / highway / garage; still ≤ 0.5 px on all three) and its
+        /// rotation 0.07 / 0.05 / 0.06 → 0.06 / 0.04 / 0.06°. Default config (no scale),
+        /// seeds 1–5: cabin marker error 0.82 → 0.62 px mean, 2.07 → 1.04 px worst; the
+        /// world without scale, chaotic on the highways as before, ATE mean 1.21 → 1.53 %,
+        /// median 0.57 → 0.48 %, ≤ 0.5 % on 6 → 8 of 15, self-check failures 145 → 292
+        /// frames (the seed-2 and seed-5 highways). Doubling the σ of the matches that did
+        /// not align gave a better median (0.52 px, 10 of 24 ≤ 0.5 px) but a worse mean and
+        /// worst (0.62 / 1.32 px) and one world drive over 0.5 %. Cost: about 2 ms of CPU a
+        /// frame at 480² (`perf`: 0.65 s of a 300-frame run); the cabin stage's median 2.2 →
+        /// 5.2 ms, its mean 4.8 → 9.0 ms (seed-1 urban, nothing else running). The world
+        /// keeps it off: not measured there.
+        const INTRA_PATCH_REFINEMENT: bool = true;
         let base = BranchConfig {
             init_min_parallax_deg: INIT_PARALLAX_DEG,
             init_try_other_model: true,

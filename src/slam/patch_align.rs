@@ -96,6 +96,36 @@ impl GrayImage {
         self.data.is_empty()
     }
 
+    /// The `SIDE × SIDE` bilinear samples centred on (`x`, `y`) at whole-pixel offsets into
+    /// `out` (row-major): the offsets share one fractional part, so one set of weights and
+    /// one bounds check serve all. `false` when the patch leaves the image.
+    #[inline]
+    fn patch(&self, x: f64, y: f64, out: &mut [f64; SIDE * SIDE]) -> bool {
+        let (x0, y0) = (x - HALF as f64, y - HALF as f64);
+        if !(x0 >= 0.0 && y0 >= 0.0) {
+            return false;
+        }
+        let (c0, r0) = (x0 as usize, y0 as usize);
+        if c0 + SIDE >= self.cols || r0 + SIDE >= self.rows {
+            return false;
+        }
+        let (fx, fy) = (x0 - c0 as f64, y0 - r0 as f64);
+        let (w00, w01) = ((1.0 - fx) * (1.0 - fy), fx * (1.0 - fy));
+        let (w10, w11) = ((1.0 - fx) * fy, fx * fy);
+        let d = &self.data;
+        for (j, row) in out.chunks_exact_mut(SIDE).enumerate() {
+            let top = &d[(r0 + j) * self.cols + c0..][..SIDE + 1];
+            let bottom = &d[(r0 + j + 1) * self.cols + c0..][..SIDE + 1];
+            for (i, o) in row.iter_mut().enumerate() {
+                *o = w00 * f64::from(top[i])
+                    + w01 * f64::from(top[i + 1])
+                    + w10 * f64::from(bottom[i])
+                    + w11 * f64::from(bottom[i + 1]);
+            }
+        }
+        true
+    }
+
     /// Bilinear sample at (`x`, `y`) (pixel centres at integers); `None` outside.
     #[inline]
     fn sample(&self, x: f64, y: f64) -> Option<f64> {
@@ -151,6 +181,8 @@ pub struct PatchAligner {
     template: [f64; TSIDE * TSIDE],
     gx: [f64; SIDE * SIDE],
     gy: [f64; SIDE * SIDE],
+    /// The current image's patch at the iterate.
+    cur: [f64; SIDE * SIDE],
 }
 
 impl Default for PatchAligner {
@@ -159,6 +191,7 @@ impl Default for PatchAligner {
             template: [0.0; TSIDE * TSIDE],
             gx: [0.0; SIDE * SIDE],
             gy: [0.0; SIDE * SIDE],
+            cur: [0.0; SIDE * SIDE],
         }
     }
 }
@@ -219,18 +252,28 @@ impl PatchAligner {
         let mut converged = false;
         let mut rss = 0.0;
         for _ in 0..MAX_ITERS {
-            let mut b = Vector3::<f64>::zeros();
             rss = 0.0;
+            if !cur.patch(u.x, u.y, &mut self.cur) {
+                return None;
+            }
+            let (mut b0, mut b1, mut b2) = (0.0, 0.0, 0.0);
             for j in 0..SIDE {
+                let t = &self.template[(j + 1) * TSIDE + 1..][..SIDE];
+                let k = j * SIDE;
+                let (c, gx, gy) = (
+                    &self.cur[k..k + SIDE],
+                    &self.gx[k..k + SIDE],
+                    &self.gy[k..k + SIDE],
+                );
                 for i in 0..SIDE {
-                    let (ox, oy) = (i as f64 - HALF as f64, j as f64 - HALF as f64);
-                    let iv = cur.sample(u.x + ox, u.y + oy)?;
-                    let e = self.template[(j + 1) * TSIDE + i + 1] + bias - iv;
+                    let e = t[i] + bias - c[i];
                     rss += e * e;
-                    let k = j * SIDE + i;
-                    b += Vector3::new(self.gx[k], self.gy[k], 1.0) * e;
+                    b0 += gx[i] * e;
+                    b1 += gy[i] * e;
+                    b2 += e;
                 }
             }
+            let b = Vector3::new(b0, b1, b2);
             let d = -(h_inv * b);
             // Inverse compositional: the template moved by (dx, dy), so the image point
             // moves the other way.
@@ -375,19 +418,20 @@ impl SlamBranch {
 mod tests {
     use super::*;
 
-    /// A 64 × 64 image of a smooth blob texture shifted by (`sx`, `sy`) px, brightened by
-    /// `gain` grey levels: continuous, so a sub-pixel shift is a real sub-pixel shift.
-    fn texture(sx: f64, sy: f64, gain: f64) -> GrayImage {
+    /// The smooth blob texture's grey level at (`x`, `y`).
+    fn blobs(x: f64, y: f64) -> f64 {
+        120.0 + 50.0 * ((x * 0.45).sin() * (y * 0.31).cos()) + 30.0 * ((x * 0.17 + y * 0.23).sin())
+    }
+
+    /// A 64 × 64 image whose pixel (c, r) shows the texture at `at(c, r)`: continuous, so a
+    /// sub-pixel shift is a real sub-pixel shift.
+    fn image(at: impl Fn(f64, f64) -> (f64, f64), gain: f64) -> GrayImage {
         let n = 64;
         let mut data = Vec::with_capacity(n * n);
         for r in 0..n {
             for c in 0..n {
-                let (x, y) = (c as f64 - sx, r as f64 - sy);
-                let v = 120.0
-                    + 50.0 * ((x * 0.45).sin() * (y * 0.31).cos())
-                    + 30.0 * ((x * 0.17 + y * 0.23).sin())
-                    + gain;
-                data.push(v.clamp(0.0, 255.0).round() as u8);
+                let (x, y) = at(c as f64, r as f64);
+                data.push((blobs(x, y) + gain).clamp(0.0, 255.0).round() as u8);
             }
         }
         GrayImage {
@@ -395,6 +439,42 @@ mod tests {
             rows: n,
             data,
         }
+    }
+
+    /// The texture shifted by (`sx`, `sy`) px and brightened by `gain` grey levels.
+    fn texture(sx: f64, sy: f64, gain: f64) -> GrayImage {
+        image(|c, r| (c - sx, r - sy), gain)
+    }
+
+    #[test]
+    fn the_warp_carries_current_offsets_to_reference_offsets() {
+        // The current image shows the reference turned by 12° and 5 % nearer about
+        // reference pixel (30, 31), which lands on current pixel (32.3, 29.6).
+        let reference = texture(0.0, 0.0, 0.0);
+        let (r0, u0) = (Point2::new(30.0, 31.0), Point2::new(32.3, 29.6));
+        let a = nalgebra::Rotation2::new(12f64.to_radians()).into_inner() / 1.05;
+        let cur = image(
+            |c, r| {
+                let d = a * nalgebra::Vector2::new(c - u0.x, r - u0.y);
+                (r0.x + d.x, r0.y + d.y)
+            },
+            0.0,
+        );
+        let mut al = PatchAligner::default();
+        let start = Point2::new(u0.x + 0.6, u0.y - 0.4);
+        let got = al
+            .align(&cur, &reference, &r0, &a, &start, 2.0)
+            .expect("aligned with the warp");
+        assert!(
+            (got - u0).norm() < 0.05,
+            "with the warp: {got:?}, want {u0:?}"
+        );
+        // Without it (the reference patch unturned) the fit is refused or off.
+        let plain = al.align(&cur, &reference, &r0, &Matrix2::identity(), &start, 2.0);
+        assert!(
+            plain.is_none_or(|p| (p - u0).norm() > 0.1),
+            "without the warp: {plain:?}"
+        );
     }
 
     #[test]

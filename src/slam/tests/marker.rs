@@ -165,12 +165,22 @@ fn run(cfg: BranchConfig, marker: Option<Vector3<f64>>) -> (PosesVsTruth, SlamBr
     (poses, b)
 }
 
+/// The cabin's defaults without patch alignment: these branches track projected points,
+/// not the image's corners (the image holds only the marker), so aligning their matches on
+/// image patches would make the poses depend on whether the marker is drawn.
+fn cabin_config() -> BranchConfig {
+    BranchConfig {
+        patch_refinement: false,
+        ..BranchConfig::for_context(Context::Intra)
+    }
+}
+
 fn aruco_config() -> BranchConfig {
     BranchConfig {
         metric_scale: MetricScale::Aruco,
         aruco_id: Some(ID),
         aruco_side_m: SIDE_M,
-        ..BranchConfig::for_context(Context::Intra)
+        ..cabin_config()
     }
 }
 
@@ -207,7 +217,7 @@ fn aruco_marker_makes_the_cabin_map_metric() {
     assert_eq!(b.stats().metric_rescales, 1);
     let fit = b.marker_scale_fit().unwrap();
     // The frame after which the map is metric: the scale jumps there.
-    let (off, _) = run(BranchConfig::for_context(Context::Intra), Some(centre));
+    let (off, _) = run(cabin_config(), Some(centre));
     let first_diff = poses
         .iter()
         .zip(&off)
@@ -235,7 +245,7 @@ fn aruco_marker_makes_the_cabin_map_metric() {
 #[test]
 fn aruco_option_off_or_without_marker_changes_nothing() {
     let centre = Vector3::new(0.05, 0.12, 0.7);
-    let (off, b_off) = run(BranchConfig::for_context(Context::Intra), Some(centre));
+    let (off, b_off) = run(cabin_config(), Some(centre));
     assert!(!b_off.is_metric());
     // Option on, but no marker in any image: the same poses, never metric.
     let (blind, b) = run(aruco_config(), None);
@@ -246,7 +256,7 @@ fn aruco_option_off_or_without_marker_changes_nothing() {
     let cfg = BranchConfig {
         aruco_id: Some(ID),
         aruco_side_m: SIDE_M,
-        ..BranchConfig::for_context(Context::Intra)
+        ..cabin_config()
     };
     let (same, _) = run(cfg, Some(centre));
     assert_eq!(off, same);

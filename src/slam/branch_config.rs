@@ -437,23 +437,24 @@ impl BranchConfig {
         /// the ground truth's motion on the same level, 0.96 px across adjacent levels
         /// (480² seed-1 urban); aligned, the median error fell from 0.50 to 0.22 px
         /// (0.97 → 0.22 px across levels). Measured on the 24 480² drives of seeds 1–8
-        /// (`can_speed`): cabin marker error at 1408 px mean 0.75 → 0.58 px, median 0.67 →
-        /// 0.57 px, worst 2.07 → 1.04 px, ≤ 0.5 px on 5 → 7 of 24 (better on 17, worse on 7
-        /// by 0.05–0.23 px: the seed-3 drives, seed-5 garage, seed-6 urban, seed-7 urban and
-        /// highway), rotation mean 0.09 → 0.07°, worst 0.28 → 0.17°; the world moves only
-        /// through the cabin rotation factors (ATE 0.15 / 0.15 / 0.22 %, 24 of 24). On the
-        /// 1408² seed-1 drives the cabin's marker error went 0.33 / 0.29 / 0.37 → 0.39 /
-        /// 0.37 / 0.39 px (urban / highway / garage; still ≤ 0.5 px on all three) and its
-        /// rotation 0.07 / 0.05 / 0.06 → 0.06 / 0.04 / 0.06°. Default config (no scale),
-        /// seeds 1–5: cabin marker error 0.82 → 0.62 px mean, 2.07 → 1.04 px worst; the
-        /// world without scale, chaotic on the highways as before, ATE mean 1.21 → 1.53 %,
-        /// median 0.57 → 0.48 %, ≤ 0.5 % on 6 → 8 of 15, self-check failures 145 → 292
-        /// frames (the seed-2 and seed-5 highways). Doubling the σ of the matches that did
-        /// not align gave a better median (0.52 px, 10 of 24 ≤ 0.5 px) but a worse mean and
-        /// worst (0.62 / 1.32 px) and one world drive over 0.5 %. Cost: about 2 ms of CPU a
-        /// frame at 480² (`perf`: 0.65 s of a 300-frame run); the cabin stage's median 2.2 →
-        /// 5.2 ms, its mean 4.8 → 9.0 ms (seed-1 urban, nothing else running). The world
-        /// keeps it off: not measured there.
+        /// (`can_speed`; the bounds of `patch_align` are measured there): cabin marker error
+        /// at 1408 px mean 0.75 → 0.44 px, median 0.67 → 0.39 px, worst 2.07 → 0.95 px,
+        /// ≤ 0.5 px on 5 → 17 of 24 (better on 22; worse on the seed-1 highway 0.52 → 0.59
+        /// and the seed-3 urban 0.51 → 0.53), rotation mean 0.09 → 0.06°, worst 0.28 →
+        /// 0.16°, online frame-to-frame 0.09 → 0.06°; the world moves only through the cabin
+        /// rotation factors (ATE mean / median / worst 0.15 / 0.14 / 0.28 → 0.18 / 0.16 /
+        /// 0.39 %, 24 of 24). On the 1408² seed-1 drives the cabin's marker error went
+        /// 0.33 / 0.29 / 0.37 → 0.31 / 0.24 / 0.35 px (urban / highway / garage), its
+        /// rotation 0.07 / 0.05 / 0.06 → 0.06 / 0.04 / 0.05°. Default config (no scale),
+        /// seeds 1–5: cabin marker error mean 0.82 → 0.43 px, worst 2.07 → 0.63 px, ≤ 0.5 px
+        /// on 1 → 10 of 15; the world without scale (through the cabin rotation factors) ATE
+        /// mean 1.21 → 1.03 %, worst 5.63 → 2.93 %, ≤ 0.5 % on 6 → 7 of 15, self-check
+        /// failures 145 → 54 frames. With the first bounds (residual 0.25 of the contrast, 2 px):
+        /// 0.58 / 0.57 / 1.04 px, 7 of 24; doubling the σ of the matches that did not align
+        /// then gave 0.62 / 0.52 / 1.32 px and one world drive at 0.55 %. Cost: about 2 ms of
+        /// CPU a frame at 480² (`perf`); the cabin stage's median 2.2 → 5.4 ms, its mean 4.8
+        /// → 8.9 ms (seed-1 urban, nothing else running). The world keeps it off: not
+        /// measured there.
         const INTRA_PATCH_REFINEMENT: bool = true;
         let base = BranchConfig {
             init_min_parallax_deg: INIT_PARALLAX_DEG,

@@ -40,11 +40,19 @@ const MIN_ROUNDNESS: f64 = 0.1;
 /// Least gradient energy per sample (grey levels²): a flat patch is left alone.
 const MIN_GRADIENT_ENERGY: f64 = 4.0;
 /// Farthest an aligned match may move from the detector's keypoint (level-0 px, per axis):
-/// the detector's error between adjacent levels is about 1 px RMS.
-const MAX_SHIFT_PX: f64 = 2.0;
+/// the detector's error between adjacent levels is about 1 px RMS, up to 1.4 px between
+/// levels 0 and 2. On the 24 480² drives (`can_speed`, with the residual bound below) 3 px
+/// gave a cabin marker error of 0.44 / 0.39 / 0.95 px (mean / median / worst, 17 of 24
+/// ≤ 0.5 px), 2 px 0.50 / 0.45 / 0.90 px (16); on the seed-1 urban, 2 px refused 10 605
+/// alignments, 3 px 2 300 fewer.
+const MAX_SHIFT_PX: f64 = 3.0;
 /// Largest residual RMS after alignment, as a fraction of the template's contrast (RMS
-/// about its mean): beyond it the patch did not fit (occlusion, another corner).
-const MAX_RESIDUAL_FRACTION: f64 = 0.25;
+/// about its mean): beyond it the patch did not fit (occlusion, another corner). On the
+/// seed-1 urban a bound of 0.25 refused 32 112 alignments, of which only 773 were above
+/// 0.5. On the 24 480² drives (`can_speed`, 2 px shift bound) the cabin marker error was
+/// 0.58 / 0.57 / 1.04 px with 0.25 (7 of 24 ≤ 0.5 px), 0.50 / 0.45 / 0.90 px with 0.5
+/// (16), 0.52 / 0.48 / 1.00 px with 0.8 (14).
+const MAX_RESIDUAL_FRACTION: f64 = 0.5;
 
 /// A grey image kept for alignment: the current frame's and each keyframe's (level 0,
 /// row-major, no padding). Buffers are reused.

@@ -451,8 +451,8 @@ impl BranchConfig {
         /// mean 1.21 → 1.03 %, worst 5.63 → 2.93 %, ≤ 0.5 % on 6 → 7 of 15, self-check
         /// failures 145 → 54 frames. With the first bounds (residual 0.25 of the contrast, 2 px):
         /// 0.58 / 0.57 / 1.04 px, 7 of 24; doubling the σ of the matches that did not align
-        /// then gave 0.62 / 0.52 / 1.32 px and one world drive at 0.55 %. Cost: about 2 ms of
-        /// CPU a frame at 480² (`perf`); the cabin stage's median 2.2 → 5.4 ms, its mean 4.8
+        /// then gave 0.62 / 0.52 / 1.32 px and one world drive at 0.55 %. Cost: about 2.5 ms
+        /// of CPU a frame at 480² (`perf`); the cabin stage's median 2.2 → 5.4 ms, its mean 4.8
         /// → 8.9 ms (seed-1 urban, nothing else running). The world keeps it off: not
         /// measured there.
         const INTRA_PATCH_REFINEMENT: bool = true;

@@ -43,8 +43,8 @@ const MIN_GRADIENT_ENERGY: f64 = 4.0;
 /// the detector's error between adjacent levels is about 1 px RMS, up to 1.4 px between
 /// levels 0 and 2. On the 24 480² drives (`can_speed`, with the residual bound below) 3 px
 /// gave a cabin marker error of 0.44 / 0.39 / 0.95 px (mean / median / worst, 17 of 24
-/// ≤ 0.5 px), 2 px 0.50 / 0.45 / 0.90 px (16); on the seed-1 urban, 2 px refused 10 605
-/// alignments, 3 px 2 300 fewer.
+/// ≤ 0.5 px), 2 px 0.50 / 0.45 / 0.90 px (16); on the seed-1 urban 122 936 matches
+/// aligned with 3 px, 114 685 with 2 px.
 const MAX_SHIFT_PX: f64 = 3.0;
 /// Largest residual RMS after alignment, as a fraction of the template's contrast (RMS
 /// about its mean): beyond it the patch did not fit (occlusion, another corner). On the

@@ -106,10 +106,36 @@ pub(super) struct Continuation {
 pub struct RotationChain {
     /// World→camera rotation of the current initialisation reference in the chain's frame.
     pub(super) ref_rot: nalgebra::UnitQuaternion<f64>,
-    /// Rotation-only poses reported so far (time, world→camera), for the final-map
-    /// trajectory once the map exists.
-    pub(super) poses: Vec<(i64, Isometry3<f64>)>,
+    /// Rotation-only poses reported so far, for the final-map trajectory once the map
+    /// exists.
+    pub(super) poses: Vec<ChainPose>,
+    /// The matches of the poses with the current reference (`final_pose_refinement_s`):
+    /// once the reference is the map's first keyframe, the map points they observe.
+    pub(super) obs: Vec<ChainObs>,
 }
+
+/// One rotation-only pose of a [`RotationChain`].
+#[derive(Clone, Debug)]
+pub(super) struct ChainPose {
+    pub(super) t_ns: i64,
+    /// World→camera, in the chain's frame.
+    pub(super) tcw: Isometry3<f64>,
+    /// Its matches with the current reference: `RotationChain::obs[obs]` (empty when they
+    /// were with an earlier reference, or when none are kept).
+    pub(super) obs: std::ops::Range<usize>,
+}
+
+/// A match of a rotation-only frame's keypoint `kp` with keypoint `ref_idx` of the chain's
+/// reference.
+#[derive(Clone, Copy, Debug)]
+pub(super) struct ChainObs {
+    pub(super) ref_idx: u32,
+    pub(super) kp: crate::features::Keypoint,
+}
+
+/// Most chain matches kept for the re-solve of rotation-only poses: about 10 s of a
+/// 1 000-feature head held still (28 bytes each, 8 MB); later poses keep their rotation.
+const MAX_CHAIN_OBS: usize = 300_000;
 
 impl SlamBranch {
     /// A branch named `name` (`"intra"`, `"extra"`) following `context`, for images of
@@ -425,18 +451,6 @@ impl SlamBranch {
         // origin, refined by every BA that follows), so the final-map trajectory has it too.
         // The rotation-only poses of the chain join the final-map trajectory on the first
         // keyframe, in time order around it (the current frame is a keyframe, not one).
-        let chain_poses = chain.as_ref().map_or(&[][..], |c| &c.poses[..]);
-        for (t, p) in chain_poses.iter().filter(|(t, _)| *t < ref_frame.t_ns) {
-            self.final_traj.record(*t, &self.map, p, Some(kf0));
-        }
-        self.final_traj
-            .record(ref_frame.t_ns, &self.map, &ref_frame.tcw, Some(kf0));
-        for (t, p) in chain_poses
-            .iter()
-            .filter(|(t, _)| *t > ref_frame.t_ns && *t < self.cur.t_ns)
-        {
-            self.final_traj.record(*t, &self.map, p, Some(kf0));
-        }
         let to_world = origin.inverse();
         for (k, p) in res.points.iter().enumerate() {
             let Some(p) = p else { continue };
@@ -447,6 +461,16 @@ impl SlamBranch {
                 self.cur.points[j as usize] = Some(mp);
                 self.mapper.add_recent(mp);
             }
+        }
+        if let Some(c) = chain.as_ref() {
+            let t_ref = ref_frame.t_ns;
+            self.record_chain(c, kf0, |t| t < t_ref);
+        }
+        self.final_traj
+            .record(ref_frame.t_ns, &self.map, &ref_frame.tcw, Some(kf0));
+        if let Some(c) = chain.as_ref() {
+            let (t_ref, t_cur) = (ref_frame.t_ns, self.cur.t_ns);
+            self.record_chain(c, kf0, |t| t > t_ref && t < t_cur);
         }
         let ids: Vec<u32> = self.map.points.keys().copied().collect();
         for mp in ids {
@@ -508,7 +532,12 @@ impl SlamBranch {
             return;
         }
         match (rot, self.chain.as_mut()) {
-            (Some(r), Some(c)) => c.ref_rot = r,
+            (Some(r), Some(c)) => {
+                c.ref_rot = r;
+                // The kept matches are with the old reference, which no map will hold.
+                c.obs.clear();
+                c.poses.iter_mut().for_each(|p| p.obs = 0..0);
+            }
             _ => {
                 self.break_chain();
                 self.continuation_base = self.measure_continuation();
@@ -516,7 +545,12 @@ impl SlamBranch {
                 self.cur.tcw = Isometry3::identity();
                 self.chain = Some(RotationChain {
                     ref_rot: nalgebra::UnitQuaternion::identity(),
-                    poses: vec![(self.cur.t_ns, self.cur.tcw)],
+                    poses: vec![ChainPose {
+                        t_ns: self.cur.t_ns,
+                        tcw: self.cur.tcw,
+                        obs: 0..0,
+                    }],
+                    obs: Vec::new(),
                 });
                 self.rot_only_frame = true;
             }
@@ -615,9 +649,40 @@ impl SlamBranch {
         )?;
         let rot = est.r21 * chain.ref_rot;
         self.cur.tcw = Isometry3::from_parts(nalgebra::Translation3::identity(), rot);
-        chain.poses.push((self.cur.t_ns, self.cur.tcw));
+        let start = chain.obs.len();
+        if self.cfg.final_pose_refinement_s > 0.0 && start + pairs.len() <= MAX_CHAIN_OBS {
+            chain.obs.extend(pairs.iter().filter_map(|&(i, j)| {
+                let kp = *self.cur.keypoints.get(j as usize)?;
+                Some(ChainObs { ref_idx: i, kp })
+            }));
+        }
+        chain.poses.push(ChainPose {
+            t_ns: self.cur.t_ns,
+            tcw: self.cur.tcw,
+            obs: start..chain.obs.len(),
+        });
         self.rot_only_frame = true;
         Some(rot)
+    }
+
+    /// The rotation-only poses of `chain` at times `keep` admits join the final-map
+    /// trajectory on the map's first keyframe `kf0` (the chain's reference), with their matches to `kf0`'s keypoints that became map points, so that
+    /// `final_pose_refinement_s` re-solves them as 6-DoF poses on the map.
+    fn record_chain(&mut self, chain: &RotationChain, kf0: KfId, keep: impl Fn(i64) -> bool) {
+        let kf0_points = self
+            .map
+            .keyframes
+            .get(&kf0)
+            .map_or(&[][..], |k| &k.points[..]);
+        for p in chain.poses.iter().filter(|p| keep(p.t_ns)) {
+            let obs = chain.obs.get(p.obs.clone()).unwrap_or_default();
+            let observed = obs.iter().filter_map(|o| {
+                let mp = (*kf0_points.get(o.ref_idx as usize)?)?;
+                Some((mp, o.kp))
+            });
+            self.final_traj
+                .record_observed(p.t_ns, &self.map, &p.tcw, Some(kf0), observed);
+        }
     }
 
     fn fill_output(&mut self, out: &mut TrackOutput, state: TrackingState) {

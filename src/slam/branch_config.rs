@@ -416,7 +416,17 @@ impl BranchConfig {
         /// seed-5 garage 1.68 → 2.02 px); re-solving only at the end of these 10 s drives
         /// gave the same rotation and a mean marker error of 0.99 px too. The world keeps it off: neutral there (with `can_speed` ATE
         /// unchanged, marker error 3.90 → 3.87 px; without scale ATE mean 1.36 → 1.37 %,
-        /// median 0.62 → 0.64 %), as its error is the scale's drift.
+        /// median 0.62 → 0.64 %), as its error is the scale's drift. Session 21, on the 24
+        /// 480² drives of seeds 1–8 (`can_speed`), with patch alignment: a frame is re-solved
+        /// on its surviving points however many were culled (it needed half: the frames
+        /// after the seed-6 garage's initialisation kept 45–49 % and stayed 0.5° off), and
+        /// the rotation-only frames before the map are re-solved on their matches to its
+        /// first keyframe (held at the chain's origin they were up to 5.4 px off on the
+        /// seed-5 highway, whose map starts at frame 25): cabin marker error mean 0.44 →
+        /// 0.38 px, median 0.39 → 0.37 px, worst 0.95 → 0.66 px, ≤ 0.5 px on 17 → 20 of 24;
+        /// rotation mean 0.06 → 0.05°, worst 0.16 → 0.11°. The culling rule alone: 0.42 /
+        /// 0.39 / 0.68 px, 17 of 24. The world is unchanged (its cabin rotation factors take
+        /// the online poses).
         const INTRA_FINAL_POSE_REFINEMENT_S: f64 = 3.0;
         /// Cabin branch: a new map continues the last one's frame (`new_map_continues`). The
         /// cabin is one rigid scene, and a head stays within centimetres of where tracking

@@ -12,11 +12,17 @@
 //! bundle adjustments move the points away from. Each frame keeps its inlier observations
 //! (map point, pixel, level; 16 bytes each) until it is refined, `delay_s` after it was
 //! tracked or when its map is resolved, whichever comes first, so the memory is bounded by
-//! the delay. Measured on the cabin: see `BranchConfig::final_pose_refinement_s`.
+//! the delay. A rotation-only frame from before the map (`rotation_only_before_init`) joins
+//! with its matches to the map's first keyframe ([`FinalTrajectory::record_observed`]), so
+//! it is re-solved as a 6-DoF pose. A frame is re-solved on whatever of its points survive,
+//! down to [`REFINE_MIN_POINTS`]: culling removes about half of a young map's points, and
+//! those it keeps are the ones later bundle adjustments placed. Measured on the cabin: see
+//! `BranchConfig::final_pose_refinement_s`.
 
 use super::frame::{Frame, ScalePyramid};
 use super::map::{KfId, Map, MpId};
 use super::optimizer::{optimize_pose, PoseObs};
+use crate::features::Keypoint;
 use crate::geometry::{Camera, Pose, Trajectory};
 use nalgebra::{Isometry3, Point2};
 use std::collections::VecDeque;
@@ -155,32 +161,46 @@ impl FinalTrajectory {
     /// [`FinalTrajectory::record`] of a tracked `frame` with, when refinement is on, its
     /// inlier observations; then refines the frames older than the refinement's delay.
     pub fn record_frame(&mut self, map: &Map, frame: &Frame, ref_kf: Option<KfId>) {
-        self.record(frame.t_ns, map, &frame.tcw, ref_kf);
-        let Some(delay_ns) = self.refinement.as_ref().map(|r| r.delay_ns) else {
-            return;
-        };
-        let mut count = 0u32;
-        for ((mp, out), kp) in frame
+        let inliers = frame
             .points
             .iter()
             .zip(&frame.outlier)
             .zip(&frame.keypoints)
-        {
-            let (Some(mp), false) = (mp, *out) else {
-                continue;
-            };
-            self.obs.push_back(Obs {
-                mp: *mp,
-                x: kp.x,
-                y: kp.y,
-                octave: kp.octave,
+            .filter_map(|((mp, out), kp)| match (mp, out) {
+                (Some(mp), false) => Some((*mp, *kp)),
+                _ => None,
             });
-            count += 1;
+        self.record_observed(frame.t_ns, map, &frame.tcw, ref_kf, inliers);
+        if let Some(delay_ns) = self.refinement.as_ref().map(|r| r.delay_ns) {
+            self.refine_until(map, frame.t_ns.saturating_sub(delay_ns));
         }
+    }
+
+    /// [`FinalTrajectory::record`] with the frame's observations `(map point, keypoint)`,
+    /// kept (when refinement is on) to re-solve its pose later; refines nothing now. For
+    /// frames recorded after their time, as a rotation-only frame once the map exists.
+    pub fn record_observed(
+        &mut self,
+        t_ns: i64,
+        map: &Map,
+        tcw: &Isometry3<f64>,
+        ref_kf: Option<KfId>,
+        obs: impl IntoIterator<Item = (MpId, Keypoint)>,
+    ) {
+        self.record(t_ns, map, tcw, ref_kf);
+        if self.refinement.is_none() {
+            return;
+        }
+        let before = self.obs.len();
+        self.obs.extend(obs.into_iter().map(|(mp, kp)| Obs {
+            mp,
+            x: kp.x,
+            y: kp.y,
+            octave: kp.octave,
+        }));
         if let Some(r) = self.records.last_mut() {
-            r.count = count;
+            r.count = (self.obs.len() - before) as u32;
         }
-        self.refine_until(map, frame.t_ns.saturating_sub(delay_ns));
     }
 
     /// Refines the records tracked at or before `t_ns` not refined yet, and frees their
@@ -225,8 +245,9 @@ impl FinalTrajectory {
                 });
             }
         }
-        // Most of its points culled: the frame's view is no longer in the map.
-        if self.scratch.len() < REFINE_MIN_POINTS || 2 * self.scratch.len() < r.count as usize {
+        // Too few points left to re-solve on (however many of its points were culled: the
+        // points of a young map that culling keeps are the ones later BAs placed well).
+        if self.scratch.len() < REFINE_MIN_POINTS {
             return;
         }
         self.outlier.clear();
@@ -436,24 +457,66 @@ mod tests {
         assert!(kept.rotation.angle_to(&want.rotation) > 0.4f64.to_radians());
     }
 
-    #[test]
-    fn a_frame_whose_points_were_culled_keeps_its_keyframe_pose() {
+    /// The final pose of a frame tracked 1 cm and 0.6° off `truth` when `culled` of its 64
+    /// points are erased before the resolve, and the frames refined.
+    fn refined_after_culling(culled: usize) -> (Pose, Pose, u64) {
         let truth = pose(0.04, 0.05);
         let (mut map, camera, mut frame, ids) = scene(64, &truth);
         frame.tcw = pose(0.05, 0.06);
-        let recorded = frame.tcw.inverse();
         let kf = map.keyframes.keys().next().copied();
         let mut ft = FinalTrajectory::default();
         ft.enable_refinement(&camera, &ScalePyramid::new(1.2, 8), 3.0);
         ft.record_frame(&map, &frame, kf);
-        // More than half of its points gone: the frame's view is no longer in the map.
-        for id in &ids[..40] {
+        for id in &ids[..culled] {
             map.erase_point(*id);
         }
         ft.resolve(&map);
-        assert_eq!(ft.refined(), 0);
-        let got = ft.trajectory().poses[0];
+        (ft.trajectory().poses[0], frame.tcw.inverse(), ft.refined())
+    }
+
+    #[test]
+    fn a_frame_whose_points_were_culled_keeps_its_keyframe_pose() {
+        // 24 points left, fewer than `REFINE_MIN_POINTS`.
+        let (got, recorded, refined) = refined_after_culling(40);
+        assert_eq!(refined, 0);
         assert!(got.rotation.angle_to(&recorded.rotation) < 1e-12);
+    }
+
+    #[test]
+    fn a_frame_that_lost_most_of_its_points_is_refined_on_the_rest() {
+        // 31 of 64 left: a young map's culling removes about as many.
+        let (got, _, refined) = refined_after_culling(33);
+        assert_eq!(refined, 1);
+        let want = pose(0.04, 0.05).inverse();
+        assert!((got.translation.vector - want.translation.vector).norm() < 1e-6);
+        assert!(got.rotation.angle_to(&want.rotation) < 1e-6);
+    }
+
+    #[test]
+    fn observations_recorded_later_are_refined_like_a_tracked_frames() {
+        // A rotation-only frame joins once the map exists: its matches as (point, keypoint).
+        let truth = pose(0.04, 0.05);
+        let (map, camera, frame, ids) = scene(64, &truth);
+        let kf = map.keyframes.keys().next().copied();
+        let mut ft = FinalTrajectory::default();
+        ft.enable_refinement(&camera, &ScalePyramid::new(1.2, 8), 3.0);
+        // Held at the origin, as a rotation-only pose is.
+        let held = Isometry3::from_parts(nalgebra::Translation3::identity(), truth.rotation);
+        let obs = ids.iter().copied().zip(frame.keypoints.iter().copied());
+        ft.record_observed(frame.t_ns, &map, &held, kf, obs);
+        assert_eq!(ft.pending_observations(), ids.len());
+        ft.resolve(&map);
+        assert_eq!(ft.refined(), 1);
+        let got = ft.trajectory().poses[0];
+        let want = truth.inverse();
+        assert!((got.translation.vector - want.translation.vector).norm() < 1e-6);
+        // Without refinement nothing is kept and the held pose stays.
+        let mut plain = FinalTrajectory::default();
+        let obs = ids.iter().copied().zip(frame.keypoints.iter().copied());
+        plain.record_observed(frame.t_ns, &map, &held, kf, obs);
+        assert_eq!(plain.pending_observations(), 0);
+        plain.resolve(&map);
+        assert!(plain.trajectory().poses[0].translation.vector.norm() < 1e-12);
     }
 
     #[test]

@@ -833,6 +833,74 @@ fn rotation_only_bad_input_reports_no_invented_pose() {
     assert!(out.pose.is_some_and(|p| p.rotation.angle() < 1e-12));
 }
 
+/// A head that drifts 1.5 mm a frame sideways (0.5 mm down) while turning 0.3° a frame:
+/// the cabin's parallax builds up slowly, so its first frames get rotation-only poses,
+/// their centres held at the chain's origin.
+fn drift_pose(k: usize) -> Isometry3<f64> {
+    let k = k as f64;
+    let t = Vector3::new(0.0015 * k, 0.0005 * k, 0.0);
+    let rot = UnitQuaternion::from_euler_angles(0.0, (0.3 * k).to_radians(), 0.0);
+    Isometry3::from_parts(Translation3::from(t), rot)
+}
+
+/// The centre error of the cabin's final-map poses on the head drift, with or without
+/// `final_pose_refinement_s`: the RMS error of the frames before the map over the RMS of
+/// their true displacement from frame 0 (after a Sim(3) fit of all frames), and the first
+/// mapped frame.
+fn drift_pre_map_error(refine: bool) -> (f64, usize) {
+    let cam = camera();
+    let sc = cabin_scene(700, 11);
+    let mut rng = Rng::new(17);
+    let cfg = BranchConfig {
+        init_min_parallax_deg: 1.0,
+        final_pose_refinement_s: if refine { 3.0 } else { 0.0 },
+        ..BranchConfig::for_context(Context::Intra)
+    };
+    // The unwrap: the cabin's defaults with these changes are valid; a failure fails the test.
+    let mut b = SlamBranch::new("cabin", Context::Intra, cam.clone(), cfg).unwrap();
+    let run = track_sequence(&mut b, &sc, &cam, 90, drift_pose, &mut rng);
+    let first_ok = run
+        .iter()
+        .position(|s| s.0 == TrackingState::Ok)
+        .expect("the map initialises");
+    let traj = b.final_trajectory().expect("a final trajectory");
+    let pairs: Vec<(usize, Isometry3<f64>)> = traj
+        .stamps
+        .iter()
+        .zip(&traj.poses)
+        .map(|(t, p)| ((t / 0.033_333_333).round() as usize, *p))
+        .collect();
+    let e: Vec<Vector3<f64>> = pairs.iter().map(|(_, p)| p.translation.vector).collect();
+    let g: Vec<Vector3<f64>> = pairs
+        .iter()
+        .map(|(k, _)| drift_pose(*k).translation.vector)
+        .collect();
+    let (s, r, t) = umeyama(&e, &g);
+    let (mut err, mut moved) = (0.0, 0.0);
+    for ((k, _), (e, g)) in pairs.iter().zip(e.iter().zip(&g)) {
+        if *k > 0 && *k < first_ok {
+            err += (s * (r * e) + t - g).norm_squared();
+            moved += (g - drift_pose(0).translation.vector).norm_squared();
+        }
+    }
+    ((err / moved.max(1e-30)).sqrt(), first_ok)
+}
+
+#[test]
+fn rotation_only_frames_are_re_solved_on_the_final_map() {
+    let (refined, first_ok) = drift_pre_map_error(true);
+    let (kept, first_ok_kept) = drift_pre_map_error(false);
+    assert_eq!(first_ok, first_ok_kept, "the same run online");
+    assert!(
+        first_ok > 5,
+        "rotation-only frames first (map at {first_ok})"
+    );
+    // Kept at the origin, their error is their displacement (measured: 1.08, the map at
+    // frame 11); re-solved on the map's points they follow the head (measured: 0.11).
+    assert!(kept > 0.8, "without the re-solve {kept}");
+    assert!(refined < 0.3, "re-solved {refined} (without {kept})");
+}
+
 /// A head that translates 3 mm/frame (frames 0–29: the first map), turns in place by
 /// 1.5°/frame (30–59; the lens covered at 40–42, long enough for a new map) and translates
 /// again (60–: the new map's parallax).

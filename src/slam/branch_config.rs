@@ -463,8 +463,13 @@ impl BranchConfig {
         /// 0.58 / 0.57 / 1.04 px, 7 of 24; doubling the σ of the matches that did not align
         /// then gave 0.62 / 0.52 / 1.32 px and one world drive at 0.55 %. Cost: about 2.5 ms
         /// of CPU a frame at 480² (`perf`); the cabin stage's median 2.2 → 5.4 ms, its mean 4.8
-        /// → 8.9 ms (seed-1 urban, nothing else running). The world keeps it off: not
-        /// measured there.
+        /// → 8.9 ms (seed-1 urban, nothing else running). The world keeps it off (session
+        /// 21, the same 24 drives with it on in both branches): its rotation was a little
+        /// steadier (online frame-to-frame error mean 0.14 → 0.12°), but its ATE mean 0.18 → 0.21 %, worst 0.39 → 0.56 %, ≤ 0.5 % on 24 → 21 of 24 (the
+        /// seed-5, -6 and -8 highways 0.11 / 0.16 / 0.37 → 0.56 / 0.54 / 0.55 %; marker
+        /// error 2.50 → 14.8 px and 2.76 → 45.1 px on the first two). The plane facing the
+        /// reference camera that the warp assumes is a poor model of the road seen at a
+        /// grazing angle.
         const INTRA_PATCH_REFINEMENT: bool = true;
         let base = BranchConfig {
             init_min_parallax_deg: INIT_PARALLAX_DEG,

@@ -651,10 +651,28 @@ impl SlamBranch {
         self.cur.tcw = Isometry3::from_parts(nalgebra::Translation3::identity(), rot);
         let start = chain.obs.len();
         if self.cfg.final_pose_refinement_s > 0.0 && start + pairs.len() <= MAX_CHAIN_OBS {
-            chain.obs.extend(pairs.iter().filter_map(|&(i, j)| {
-                let kp = *self.cur.keypoints.get(j as usize)?;
-                Some(ChainObs { ref_idx: i, kp })
-            }));
+            // With `patch_refinement`, each kept match aligned on the reference's patch (the
+            // frame's own keypoints, which the initialisation uses, stay the detector's).
+            let ref_tcw = Isometry3::from_parts(nalgebra::Translation3::identity(), chain.ref_rot);
+            for &(i, j) in pairs {
+                let (Some(mut kp), Some(rk), Some(rb)) = (
+                    self.cur.keypoints.get(j as usize).copied(),
+                    reference.keypoints.get(i as usize),
+                    reference.bearings.get(i as usize),
+                ) else {
+                    continue;
+                };
+                if let Some(p) = self.patch.as_mut() {
+                    if let Some(u) =
+                        p.align_on_init_ref(&self.camera, &ref_tcw, &self.cur.tcw, rk, rb, &kp)
+                    {
+                        kp.x = u.x as f32;
+                        kp.y = u.y as f32;
+                        self.stats.patch_refinements += 1;
+                    }
+                }
+                chain.obs.push(ChainObs { ref_idx: i, kp });
+            }
         }
         chain.poses.push(ChainPose {
             t_ns: self.cur.t_ns,

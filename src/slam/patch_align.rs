@@ -20,6 +20,7 @@
 
 use super::branch::SlamBranch;
 use super::map::{KfId, Map};
+use crate::features::Keypoint;
 use crate::geometry::Camera;
 use nalgebra::{Isometry3, Matrix2, Matrix3, Point2, Vector3};
 use std::collections::BTreeMap;
@@ -355,6 +356,32 @@ impl PatchImages {
         self.keyframes.insert((map.id, kf), img);
     }
 
+    /// `patch_refinement` before the map: where the keypoint `kp` of the current frame
+    /// (world→camera `cur_tcw`, a rotation-only pose), matched with the initialisation
+    /// reference's keypoint `ref_kp` of bearing `ref_bearing` (reference pose `ref_tcw`),
+    /// fits the reference's patch best, warped by the rotation between the two poses (both
+    /// centres at the origin, so the scene's depth does not enter). `None` without the
+    /// images or when it does not align ([`PatchAligner::align`]).
+    pub fn align_on_init_ref(
+        &mut self,
+        camera: &Camera,
+        ref_tcw: &Isometry3<f64>,
+        cur_tcw: &Isometry3<f64>,
+        ref_kp: &Keypoint,
+        ref_bearing: &Vector3<f64>,
+        kp: &Keypoint,
+    ) -> Option<Point2<f64>> {
+        if self.cur.is_empty() || self.init_ref.is_empty() || ref_bearing.norm_squared() == 0.0 {
+            return None;
+        }
+        let ref_px = Point2::new(f64::from(ref_kp.x), f64::from(ref_kp.y));
+        let point = ref_tcw.inverse() * nalgebra::Point3::from(*ref_bearing);
+        let a = warp_cur_to_ref(camera, ref_tcw, cur_tcw, &ref_px, &point.coords)?;
+        let start = Point2::new(f64::from(kp.x), f64::from(kp.y));
+        self.aligner
+            .align(&self.cur, &self.init_ref, &ref_px, &a, &start, MAX_SHIFT_PX)
+    }
+
     /// Images kept for keyframes (for tests and memory accounting).
     pub fn keyframe_images(&self) -> usize {
         self.keyframes.len()
@@ -549,6 +576,48 @@ mod tests {
         .expect("warp");
         let want = nalgebra::Rotation2::new(-roll).into_inner();
         assert!((a - want).norm() < 1e-3, "{a} vs {want}");
+    }
+
+    #[test]
+    fn matches_before_the_map_align_on_the_initialisation_reference() {
+        let cam = Camera::pinhole(64, 64, 50.0, 50.0, 32.0, 32.0);
+        let at = |x: f32, y: f32| Keypoint {
+            x,
+            y,
+            ..Default::default()
+        };
+        let (ref_kp, far_ref) = (at(30.0, 31.0), at(20.0, 22.0));
+        let bearing = |k: &Keypoint| {
+            cam.unproject(&Point2::new(f64::from(k.x), f64::from(k.y)))
+                .expect("inside the pinhole image")
+        };
+        // Found 0.9 px off, and 30 px off (no alignment reaches it).
+        let (kp, far) = (at(31.0, 30.0), at(50.0, 50.0));
+        let same = Isometry3::identity();
+        // The current image: the reference's texture 0.37 px right, 0.62 px up, brighter.
+        let mut imgs = PatchImages {
+            cur: texture(0.37, -0.62, 12.0),
+            ..PatchImages::default()
+        };
+        let b = bearing(&ref_kp);
+        // Without the reference's image nothing aligns.
+        assert!(imgs
+            .align_on_init_ref(&cam, &same, &same, &ref_kp, &b, &kp)
+            .is_none());
+        imgs.init_ref = texture(0.0, 0.0, 0.0);
+        let got = imgs
+            .align_on_init_ref(&cam, &same, &same, &ref_kp, &b, &kp)
+            .expect("aligned");
+        let want = Point2::new(30.37, 30.38);
+        assert!((got - want).norm() < 0.05, "{got} vs {want}");
+        let b = bearing(&far_ref);
+        assert!(imgs
+            .align_on_init_ref(&cam, &same, &same, &far_ref, &b, &far)
+            .is_none());
+        // A bearing the camera could not give (zero) is refused.
+        assert!(imgs
+            .align_on_init_ref(&cam, &same, &same, &ref_kp, &Vector3::zeros(), &kp)
+            .is_none());
     }
 
     #[test]

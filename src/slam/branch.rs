@@ -447,10 +447,6 @@ impl SlamBranch {
             p.keep_for_keyframe(&self.map, kf0, true);
             p.keep_for_keyframe(&self.map, kf1, false);
         }
-        // The initial reference frame is the map's first keyframe: its pose is computed (the
-        // origin, refined by every BA that follows), so the final-map trajectory has it too.
-        // The rotation-only poses of the chain join the final-map trajectory on the first
-        // keyframe, in time order around it (the current frame is a keyframe, not one).
         let to_world = origin.inverse();
         for (k, p) in res.points.iter().enumerate() {
             let Some(p) = p else { continue };
@@ -462,6 +458,11 @@ impl SlamBranch {
                 self.mapper.add_recent(mp);
             }
         }
+        // The initial reference frame is the map's first keyframe: its pose is computed (the
+        // origin, refined by every BA that follows), so the final-map trajectory has it too.
+        // The rotation-only poses of the chain join the final-map trajectory on the first
+        // keyframe, in time order around it (the current frame is a keyframe, not one), once
+        // its points exist for their matches to observe.
         if let Some(c) = chain.as_ref() {
             let t_ref = ref_frame.t_ns;
             self.record_chain(c, kf0, |t| t < t_ref);
@@ -684,7 +685,8 @@ impl SlamBranch {
     }
 
     /// The rotation-only poses of `chain` at times `keep` admits join the final-map
-    /// trajectory on the map's first keyframe `kf0` (the chain's reference), with their matches to `kf0`'s keypoints that became map points, so that
+    /// trajectory on the map's first keyframe `kf0` (the chain's reference), with their
+    /// matches to `kf0`'s keypoints that became map points, so that
     /// `final_pose_refinement_s` re-solves them as 6-DoF poses on the map.
     fn record_chain(&mut self, chain: &RotationChain, kf0: KfId, keep: impl Fn(i64) -> bool) {
         let kf0_points = self

@@ -426,7 +426,14 @@ impl BranchConfig {
         /// 0.38 px, median 0.39 → 0.37 px, worst 0.95 → 0.66 px, ≤ 0.5 px on 17 → 20 of 24;
         /// rotation mean 0.06 → 0.05°, worst 0.16 → 0.11°. The culling rule alone: 0.42 /
         /// 0.39 / 0.68 px, 17 of 24. The world is unchanged (its cabin rotation factors take
-        /// the online poses).
+        /// the online poses). With the rotation-only frames' matches aligned on the
+        /// initialisation reference's patch (`patch_refinement`): mean 0.38 px, median 0.36
+        /// px, worst 0.66 px, ≤ 0.5 px on 21 of 24; the seed-4 highway's first 15 frames 0.5–1.7
+        /// → 0.15–0.37 px, but its mean 0.26 → 0.47 px, as the evaluation's Sim(3) scale, fit
+        /// on every frame, moved 0.869 → 0.881. Aligning the frames' own keypoints, so that
+        /// the initialisation used them too, was mixed: median 0.31 px but worst 1.10 px (the
+        /// seed-8 garage's map started at frame 1, after 0.3 mm of head motion, on a spurious
+        /// 0.54° parallax: the rotation alone explained the aligned matches to 0.27 px RMS).
         const INTRA_FINAL_POSE_REFINEMENT_S: f64 = 3.0;
         /// Cabin branch: a new map continues the last one's frame (`new_map_continues`). The
         /// cabin is one rigid scene, and a head stays within centimetres of where tracking

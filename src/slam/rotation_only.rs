@@ -9,9 +9,11 @@
 //! of holding the translation at the reference's is that translation over the scene depth
 //! (3 mm at 0.7 m: 0.25°), and the residuals grow with it, so [`estimate_rotation`] refuses
 //! once the model no longer explains the matches. Phones' AR frameworks do the same (a
-//! 3-DoF pose until the map has parallax). Two-point RANSAC on unit bearings
-//! ([`Camera::unproject`], any camera model), then the least-squares rotation of the
-//! inliers (Kabsch, by SVD), reprojection test in pixels ([`Camera::project`]).
+//! 3-DoF pose until the map has parallax); once the map exists, the final-map trajectory
+//! re-solves these frames as 6-DoF poses on its points (`final_pose_refinement_s`, through
+//! their matches with the reference, the map's first keyframe). Two-point RANSAC on unit
+//! bearings ([`Camera::unproject`], any camera model), then the least-squares rotation of
+//! the inliers (Kabsch, by SVD), reprojection test in pixels ([`Camera::project`]).
 
 use super::frame::ScalePyramid;
 use crate::features::Keypoint;

@@ -532,7 +532,7 @@ mod tests {
         let c = Config::parse("[slam.intra]\nfinal_pose_refinement_s = 0.0\n", "x")
             .expect("0 turns the refinement off");
         assert_eq!(c.slam.intra.final_pose_refinement_s, 0.0);
-        assert_eq!(Config::default().slam.intra.final_pose_refinement_s, 3.0);
+        assert_eq!(Config::default().slam.intra.final_pose_refinement_s, 10.0);
         assert_eq!(Config::default().slam.extra.final_pose_refinement_s, 0.0);
         // Patch alignment of the matches in the cabin only; a table can turn it off.
         assert!(Config::default().slam.intra.patch_refinement);

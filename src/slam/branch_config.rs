@@ -403,8 +403,8 @@ impl BranchConfig {
         /// behaviour (not measured with the option): a car's first motion is a translation,
         /// which the rotation-only model rejects by its reprojection check.
         const INTRA_ROTATION_ONLY_BEFORE_INIT: bool = true;
-        /// Cabin branch: each frame's final-map pose re-solved against its points 3 s after
-        /// it was tracked (`final_pose_refinement_s`). The cabin's first 1–3 s are tracked
+        /// Cabin branch: each frame's final-map pose re-solved against its points 10 s after
+        /// it was tracked (`final_pose_refinement_s`; 3 s until session 21, measured below). The cabin's first 1–3 s are tracked
         /// against a young map (two keyframes until the head has moved 1 % of the cabin's
         /// depth): against the mature map's frames, their marker error at 1408 px was 2–4 px
         /// where later frames had 0.3–1 px (seed-1 urban: frames 6–42 0.3–0.76° off in
@@ -434,7 +434,14 @@ impl BranchConfig {
         /// the initialisation used them too, was mixed: median 0.31 px but worst 1.10 px (the
         /// seed-8 garage's map started at frame 1, after 0.3 mm of head motion, on a spurious
         /// 0.54° parallax: the rotation alone explained the aligned matches to 0.27 px RMS).
-        const INTRA_FINAL_POSE_REFINEMENT_S: f64 = 3.0;
+        /// The delay then went 3 → 10 s (on these 10 s drives every frame is re-solved on
+        /// the final map): mean 0.38 → 0.35 px, median 0.36 → 0.37 px, worst 0.66 → 0.56
+        /// px, ≤ 0.5 px on 21 → 22 of 24 (better on 18; worse by more than 0.02 px on the
+        /// seed-1 garage 0.35 → 0.41, the seed-7 highway 0.26 → 0.31, the seed-3 highway
+        /// 0.36 → 0.38, the seed-7 garage 0.54 → 0.56); default config, seeds 1–5: 0.40 /
+        /// 0.41 / 0.54 → 0.37 / 0.38 / 0.49 px, ≤ 0.5 px on 14 → 15 of 15. The observations
+        /// held for it: 10 s × 30 FPS × about 420 inliers × 16 bytes, 2 MB at 480².
+        const INTRA_FINAL_POSE_REFINEMENT_S: f64 = 10.0;
         /// Cabin branch: a new map continues the last one's frame (`new_map_continues`). The
         /// cabin is one rigid scene, and a head stays within centimetres of where tracking
         /// was lost, so the last pose places the new map. Measured on 24 480² drives (seeds

@@ -17,6 +17,10 @@
 //! reference pixel with respect to current pixel for a plane through the point facing the
 //! reference camera (SVO's `getWarpMatrixAffine`), from the frame's predicted pose, so the
 //! patch follows the head's roll and the change of distance.
+//!
+//! Before the map exists, the matches that a rotation-only frame keeps for its final-map
+//! pose are aligned the same way on the initialisation reference's image, the warp being
+//! the rotation between the two poses ([`PatchImages::align_on_init_ref`]).
 
 use super::branch::SlamBranch;
 use super::map::{KfId, Map};

@@ -34,6 +34,9 @@ pub struct RenderStats {
     pub hidden_central_zone: u64,
     /// Overlay-frames fading because their branch was not tracking.
     pub fading_not_tracking: u64,
+    /// Overlay-frames withdrawn (fading in place) because their branch failed its self-check
+    /// (it may follow the wrong context, so its pose is not trusted).
+    pub withdrawn_self_check: u64,
     /// Overlays that could not be anchored yet on a frame (no pose, no map points).
     pub anchor_pending: u64,
     /// Overlays dropped because more than `MAX_ACTIVE` were alive.
@@ -132,7 +135,14 @@ impl Renderer {
         let step_out = |ov: &PlannedOverlay, n: u32| ov.alpha / n as f64;
         for a in self.active.iter_mut() {
             let tr = &tracks[a.ov.context.index()];
-            let pose = if tr.state.has_pose() { tr.pose } else { None };
+            // A branch that fails its self-check may follow the wrong context (its camera
+            // moves unlike a head or a car): its pose neither anchors nor moves the
+            // context's overlays, which fade out where they were last drawn.
+            let trusted = tr.state.has_pose() && !tr.self_check_failed;
+            let pose = if trusted { tr.pose } else { None };
+            if tr.self_check_failed && tr.state.has_pose() && a.alpha > 0.0 {
+                self.stats.withdrawn_self_check += 1;
+            }
             if a.anchor.is_none() && !a.retiring {
                 if let Some(pose) = pose {
                     anchor_now(a, camera, &pose, tr, &self.cfg);

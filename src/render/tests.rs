@@ -222,6 +222,57 @@ fn overlays_fade_out_in_place_when_the_branch_stops_tracking() {
 }
 
 #[test]
+fn overlays_are_withdrawn_while_their_branch_fails_its_self_check() {
+    let (mut r, _) = renderer();
+    let bbox = [20.0, 20.0, 160.0, 90.0];
+    let v = VehicleState::default();
+    let off = TrackOutput::default();
+    let p = plan(vec![overlay(OverlayKind::Dashboard, Context::Intra, bbox)]);
+    r.update(
+        0,
+        0,
+        &cam(),
+        &[tracking(head_pose(0.0)), off.clone()],
+        &v,
+        Some(&p),
+    );
+    for i in 1..30 {
+        r.update(
+            i,
+            i as i64,
+            &cam(),
+            &[tracking(head_pose(0.0)), off.clone()],
+            &v,
+            None,
+        );
+    }
+    assert_eq!(r.records().len(), 1);
+    assert_eq!(r.records()[0].alpha, 0.6);
+    let bbox = r.records()[0].bbox;
+    // Tracking on, but the self-check fails: the pose moves, the box does not follow it.
+    let mut alphas = Vec::new();
+    for i in 30..50 {
+        let failing = TrackOutput {
+            self_check_failed: true,
+            ..tracking(head_pose((i - 29) as f64 * 0.1))
+        };
+        let recs = r.update(i, i as i64, &cam(), &[failing, off.clone()], &v, None);
+        if let Some(rec) = recs.first() {
+            assert_eq!(rec.bbox, bbox, "does not follow an untrusted pose");
+            alphas.push(rec.alpha);
+        }
+    }
+    assert!(!alphas.is_empty() && alphas.len() < DEFAULT_FADE_OUT_FRAMES as usize);
+    assert!(alphas.windows(2).all(|w| w[1] < w[0]), "{alphas:?}");
+    assert_eq!(r.stats().withdrawn_self_check, alphas.len() as u64 + 1);
+    // The check passes again: the overlay comes back where its anchor is now.
+    let recs = r.update(60, 60, &cam(), &[tracking(head_pose(1.9)), off], &v, None);
+    assert_eq!(recs.len(), 1);
+    assert!(recs[0].alpha > 0.0 && recs[0].alpha <= 0.6);
+    assert_ne!(recs[0].bbox, bbox, "follows the trusted pose again");
+}
+
+#[test]
 fn a_box_that_moves_into_the_central_zone_is_hidden_at_once() {
     let (mut r, _) = renderer();
     let bbox = [40.0, 200.0, 140.0, 260.0];

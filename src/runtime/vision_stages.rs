@@ -503,6 +503,10 @@ impl Stage for SlamStage {
             &format!("slam.{n}.can_scale_corrections"),
             s.can_scale_corrections,
         );
+        stats.count(
+            &format!("slam.{n}.self_check_new_maps"),
+            s.self_check_new_maps,
+        );
         stats.count(&format!("slam.{n}.can_pose_priors"), s.can_pose_priors);
         stats.count(&format!("slam.{n}.patch_refinements"), s.patch_refinements);
         stats.count(

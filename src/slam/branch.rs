@@ -840,6 +840,18 @@ impl Tracker for SlamBranch {
         }
         self.observe_marker(gray);
         std::mem::swap(&mut self.cur, &mut self.last);
+        // A map that fails its self-check again and again no longer follows its context
+        // (the wrong one, or a unit collapsed): the next frame starts a new one.
+        let n = self.cfg.self_check.new_map_after_failures;
+        if n > 0 && self.self_check.consecutive_failures >= n {
+            tracing::debug!(
+                "{} frame {}: self-check failed {n} times in a row, new map",
+                self.name,
+                self.frame_index
+            );
+            self.stats.self_check_new_maps += 1;
+            self.new_map();
+        }
         Ok(())
     }
 

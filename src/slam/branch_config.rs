@@ -532,6 +532,9 @@ pub struct BranchStats {
     pub relocalisations: u64,
     /// Maps started after the first.
     pub new_maps: u64,
+    /// Of them, maps started because the self-check failed `new_map_after_failures` times
+    /// in a row.
+    pub self_check_new_maps: u64,
     /// New maps placed in the last map's frame (`BranchConfig::new_map_continues`).
     pub maps_continued: u64,
     /// Keyframes inserted.

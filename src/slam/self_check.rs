@@ -4,9 +4,16 @@
 //! - `intra` (cabin): the camera must move like a head — speed bounded in map units (the
 //!   map's unit is the median scene depth at initialisation, ≈ the cabin's depth) and a
 //!   bounded rotation rate;
-//! - `extra` (world): the camera must move like a car — with CAN speed, its speed (metric
-//!   when the map was scaled by CAN, else through the scale found in the first windows) must
-//!   agree with the vehicle's.
+//! - `extra` (world): the camera must move like a car — with CAN speed, its speed must agree
+//!   with the vehicle's: in metres when the map was scaled by CAN; else in the map's unit
+//!   through the metres per unit of the last window that passed. A monocular map's unit
+//!   drifts (the 480² synthetic highways' world maps shrank to 0.5–0.6 of their first unit
+//!   within 10 s), so a reference fixed in the first window failed sound branches within
+//!   seconds; following the wrong context, or a map whose unit collapses, changes it by more
+//!   than `car_speed_factor` from one window to the next.
+//!
+//! A branch that fails `new_map_after_failures` checks in a row starts a new map (its map
+//! no longer follows its context, and would not recover).
 //!
 //! The CAN speed log also gives the world branch its optional metric scale at initialisation.
 
@@ -23,6 +30,13 @@ pub const SPEED_MAX_HOLD_S: f64 = crate::vehicle::config::SPEED_MAX_AGE_S;
 
 /// Speed samples kept (≈ 10 s at 100 Hz).
 const SPEED_LOG_CAP: usize = 1024;
+
+/// Failed checks in a row (seconds, at one check a second) before a new map. Measured on a
+/// 40 s 480² highway (seed 2, `synth --frames 1200 --subsamples 1`) without a metric scale:
+/// the world map's unit shrank by 25 % a second, then collapsed (its camera speed in map
+/// units 0.57 → 0.001 within 20 s); every check failed from then on until the branch was
+/// lost (frame 643 of 1 200).
+const NEW_MAP_AFTER_FAILURES: u32 = 3;
 
 /// Self-check thresholds (part of the branch config).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -43,6 +57,8 @@ pub struct SelfCheckConfig {
     pub car_min_speed_mps: f64,
     /// World: allowed factor between SLAM speed (scaled) and CAN speed, both ways.
     pub car_speed_factor: f64,
+    /// Failed checks in a row after which the branch starts a new map; 0 = never.
+    pub new_map_after_failures: u32,
 }
 
 impl Default for SelfCheckConfig {
@@ -55,6 +71,7 @@ impl Default for SelfCheckConfig {
             head_max_rot_deg_s: 400.0,
             car_min_speed_mps: 2.0,
             car_speed_factor: 2.0,
+            new_map_after_failures: NEW_MAP_AFTER_FAILURES,
         }
     }
 }
@@ -137,8 +154,10 @@ pub struct SelfCheck {
     cfg: SelfCheckConfig,
     /// Poses (camera→frame) of the current window.
     window: VecDeque<(i64, Pose)>,
-    /// Metres per map unit found in the first checked window (non-metric maps).
+    /// Metres per map unit of the last window that passed (non-metric maps).
     ref_scale: Option<f64>,
+    /// Checks failed in a row.
+    pub consecutive_failures: u32,
     /// Whether the map is metric (scaled by CAN at initialisation, or by the marker).
     metric: bool,
     /// Last report.
@@ -157,6 +176,7 @@ impl SelfCheck {
             cfg,
             window: VecDeque::with_capacity(128),
             ref_scale: None,
+            consecutive_failures: 0,
             metric: false,
             last: CheckReport::default(),
             failures: 0,
@@ -168,6 +188,7 @@ impl SelfCheck {
     pub fn reset(&mut self, metric: bool) {
         self.window.clear();
         self.ref_scale = None;
+        self.consecutive_failures = 0;
         self.metric = metric;
         self.last = CheckReport::default();
     }
@@ -225,12 +246,14 @@ impl SelfCheck {
                         } else if speed_u > 1e-9 {
                             let s = v / speed_u;
                             rep.scale = Some(s);
-                            match self.ref_scale {
-                                None => self.ref_scale = Some(s),
-                                Some(s0) => {
-                                    let r = s / s0;
-                                    rep.failed = !(r >= 1.0 / f && r <= f);
-                                }
+                            if let Some(s0) = self.ref_scale {
+                                let r = s / s0;
+                                rep.failed = !(r >= 1.0 / f && r <= f);
+                            }
+                            // The reference follows the map's drift through the windows
+                            // that pass; a failing window leaves it as it was.
+                            if !rep.failed {
+                                self.ref_scale = Some(s);
                             }
                         } else {
                             rep.failed = true;
@@ -242,6 +265,9 @@ impl SelfCheck {
         self.checks += 1;
         if rep.failed {
             self.failures += 1;
+            self.consecutive_failures += 1;
+        } else {
+            self.consecutive_failures = 0;
         }
         self.last = rep;
         self.window.clear();
@@ -286,6 +312,56 @@ mod tests {
         let mut log = SpeedLog::default();
         // Following the cabin: centimetres per second while the car does 10 m/s.
         assert!(drive(&mut c, &mut log, 0.05, 10.0));
+    }
+
+    /// Feeds one 1 s window (30 frames) of a camera at `v_map` map units per second on from
+    /// `x0` at time `t0` (CAN at `v_can`); returns the end position and time, and whether
+    /// the branch fails.
+    fn window(
+        check: &mut SelfCheck,
+        log: &mut SpeedLog,
+        (x0, t0): (f64, i64),
+        v_map: f64,
+        v_can: f64,
+    ) -> ((f64, i64), bool) {
+        let mut failed = false;
+        let (mut x, mut t) = (x0, t0);
+        for _ in 0..31 {
+            log.push(t, v_can);
+            failed = check.update(t, &Isometry3::translation(0.0, 0.0, x), log);
+            x += v_map / 30.0;
+            t += 33_333_334;
+        }
+        ((x, t), failed)
+    }
+
+    #[test]
+    fn a_world_map_whose_unit_drifts_slowly_passes_until_it_follows_the_cabin() {
+        let mut c = SelfCheck::new(Context::Extra, SelfCheckConfig::default());
+        c.reset(false);
+        let mut log = SpeedLog::default();
+        // The car at 25 m/s; the map's unit shrinks 7 % a second, to 0.11 of the first
+        // unit after 30 s (the map's speed in its unit grows as its unit shrinks).
+        let mut at = (0.0, 0);
+        let mut v_map = 2.0;
+        for k in 0..30 {
+            let (next, failed) = window(&mut c, &mut log, at, v_map, 25.0);
+            assert!(!failed, "window {k}: a slow drift is not the wrong context");
+            at = next;
+            v_map /= 0.93;
+        }
+        assert!(v_map > 8.0 * 2.0, "{v_map}");
+        // The branch locks onto the cabin: centimetres per second in the map's unit.
+        let (next, failed) = window(&mut c, &mut log, at, 0.05, 25.0);
+        assert!(failed);
+        // It keeps failing while it follows the cabin: the reference did not follow it.
+        let (next, failed) = window(&mut c, &mut log, next, 0.05, 25.0);
+        assert!(failed);
+        assert_eq!(c.consecutive_failures, 2);
+        // Back on the road at the last passing window's unit: it passes again.
+        let (_, failed) = window(&mut c, &mut log, next, v_map, 25.0);
+        assert!(!failed);
+        assert_eq!((c.failures, c.consecutive_failures), (2, 0));
     }
 
     #[test]

@@ -1139,3 +1139,40 @@ fn can_speed_holds_the_step_length_that_far_scenery_leaves_loose() {
     assert!(held < 0.1, "step error {held} m with the CAN factor");
     assert!(loose > 1.5 * held, "without: {loose} m, with: {held} m");
 }
+
+/// The world branch (no metric scale) on the corridor for 8 s, CAN at the camera's 3 m/s
+/// for the first 3 s and then at 300 m/s (a branch whose motion stops agreeing with the
+/// car's, as when it follows the wrong context): the branch's stats.
+fn self_check_run(new_map_after_failures: u32) -> crate::slam::BranchStats {
+    let cam = camera();
+    let sc = scene(3000, 21);
+    let mut rng = Rng::new(9);
+    let mut cfg = BranchConfig::default();
+    cfg.self_check.new_map_after_failures = new_map_after_failures;
+    // The unwrap: a default config is valid; a failure fails the test.
+    let mut b = SlamBranch::new("extra", Context::Extra, cam.clone(), cfg).unwrap();
+    let gray = opencv::core::Mat::default();
+    let (mut f, mut out) = (Features::default(), TrackOutput::default());
+    for k in 0..240 {
+        let t_ns = k as i64 * 33_333_333;
+        render(&sc, &cam, &gt_pose(k), &mut rng, &mut f);
+        b.observe_speed(t_ns, if k < 90 { 3.0 } else { 300.0 });
+        // The unwrap: tracking a rendered frame returns no error; one fails the test.
+        b.track(t_ns, &gray, &f, &mut out).unwrap();
+    }
+    b.stats().clone()
+}
+
+#[test]
+fn a_branch_that_keeps_failing_its_self_check_starts_a_new_map() {
+    let kept = self_check_run(0);
+    let renewed = self_check_run(3);
+    eprintln!("self-check: never renewed {kept:?}\nrenewed after 3: {renewed:?}");
+    // Without renewal the map fails every check from the change on (4–7 s).
+    assert_eq!(kept.self_check_new_maps, 0);
+    assert!(kept.self_check_failures >= 4, "{kept:?}");
+    // With it: three failures, a new map, whose first window sets its unit, and no more.
+    assert_eq!(renewed.self_check_new_maps, 1, "{renewed:?}");
+    assert_eq!(renewed.self_check_failures, 3, "{renewed:?}");
+    assert!(renewed.new_maps >= 1);
+}

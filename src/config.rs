@@ -546,6 +546,12 @@ mod tests {
         let c = Config::parse("[slam.intra]\nnew_map_continues = false\n", "x")
             .expect("a bool turns it off");
         assert!(!c.slam.intra.new_map_continues);
+        // New world points at a lower parallax than ORB-SLAM's 1.15° (the cabin keeps it).
+        assert_eq!(
+            Config::default().slam.extra.triangulation_min_parallax_deg,
+            0.3
+        );
+        assert!((Config::default().slam.intra.triangulation_min_parallax_deg - 1.146).abs() < 1e-3);
         let e = Config::parse("[slam.extra]\ntriangulation_min_parallax_deg = 95.0\n", "x")
             .unwrap_err();
         assert!(

@@ -363,6 +363,25 @@ impl BranchConfig {
         /// unchanged, 8 levels) ATE mean 0.23 → 0.22 %, worst 0.60 → 0.50 %, ≤ 0.5 % on 22
         /// → 23, marker error mean 4.21 → 4.13 px.
         const EXTRA_CABIN_ROTATION_PRIOR_DEG: f64 = 0.2;
+        /// World branch: the least angle between the two rays of a new point, degrees
+        /// (`triangulation_min_parallax_deg`; ORB-SLAM's 1.15° before session 22). Scenery
+        /// tens of metres away seen from keyframes a few metres apart gives 1° only for the
+        /// points whose noisy depth came out short, so the limit kept those and dropped the
+        /// rest: the map's unit shrank (the 480² highways without scale: keyframe steps 0.5–0.6
+        /// of the first unit within 10 s). Measured in session 22 (world ATE mean / median /
+        /// worst, drives ≤ 0.5 %; online frame-to-frame rotation error mean; the cabin is
+        /// unchanged in every row):
+        ///
+        /// | limit | 24 drives, seeds 1–8, `can_speed` | 15 drives, seeds 1–5, no scale |
+        /// |---|---|---|
+        /// | 1.15° | 0.18 / 0.16 / 0.39 %, 24; 0.14°; marker 4.08 px | 1.03 / 0.55 / 2.93 %, 7 |
+        /// | 0.7° | 0.14 / 0.13 / 0.24 %, 24; 0.11°; 4.07 px | 1.05 / 0.43 / 2.99 %, 9 |
+        /// | 0.5° | 0.14 / 0.13 / 0.48 %, 24; 0.10°; 4.43 px | 0.89 / 0.35 / 2.65 %, 10 |
+        /// | 0.3° | 0.13 / 0.13 / 0.28 %, 24; 0.09°; 4.05 px | 0.76 / 0.39 / 2.19 %, 10 |
+        ///
+        /// (0.5° sent the seed-5 highway with CAN from 0.11 to 0.48 %, 2.5 → 12.5 px.) The
+        /// highways without scale still shrink (1.5–2.2 %), less than before.
+        const EXTRA_TRIANGULATION_MIN_PARALLAX_DEG: f64 = 0.3;
         /// Cabin branch: the homography's ambiguity ratio, ORB-SLAM's `ReconstructH` 0.75
         /// (the world keeps 0.7). With 0.7 the 1408² highway's cabin map started only at
         /// frame 17 (goal ≤ 15; coverage 0.947): from frame ~8 the homography had the
@@ -509,6 +528,7 @@ impl BranchConfig {
                 init_max_heading_deg: EXTRA_INIT_MAX_HEADING_DEG,
                 init_lo_ransac: EXTRA_INIT_LO_RANSAC,
                 cabin_rotation_prior_deg: EXTRA_CABIN_ROTATION_PRIOR_DEG,
+                triangulation_min_parallax_deg: EXTRA_TRIANGULATION_MIN_PARALLAX_DEG,
                 ..base
             },
         }

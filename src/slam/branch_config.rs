@@ -380,7 +380,13 @@ impl BranchConfig {
         /// | 0.3° | 0.13 / 0.13 / 0.28 %, 24; 0.09°; 4.05 px | 0.76 / 0.39 / 2.19 %, 10 |
         ///
         /// (0.5° sent the seed-5 highway with CAN from 0.11 to 0.48 %, 2.5 → 12.5 px.) The
-        /// highways without scale still shrink (1.5–2.2 %), less than before.
+        /// highways without scale still shrink (0.95–2.2 % ATE), less than before. Cost: more
+        /// world points. Lock-step on the 480² seed-1 urban drive (local BA waited for), the
+        /// world stage's mean went 22 → 34–37 ms a frame (0.7°: 27 ms, 0.5°: 34 ms) and the
+        /// run 33 → 22–24 FPS; in real time on the 1408² urban drive (`configs/bench.toml`,
+        /// preloaded, BA in the background) 29.7 → 29.8 FPS, 0 dropped either way, the world
+        /// stage 6.6 → 7.1 ms mean, latency p99 74.6 → 65.3 ms (one run each); allocations
+        /// 84.1 → 98.5 a frame (`tests/hil_alloc.rs`, 240²).
         const EXTRA_TRIANGULATION_MIN_PARALLAX_DEG: f64 = 0.3;
         /// Cabin branch: the homography's ambiguity ratio, ORB-SLAM's `ReconstructH` 0.75
         /// (the world keeps 0.7). With 0.7 the 1408² highway's cabin map started only at

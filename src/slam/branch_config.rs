@@ -378,8 +378,12 @@ impl BranchConfig {
         /// | 0.7° | 0.14 / 0.13 / 0.24 %, 24; 0.11°; 4.07 px | 1.05 / 0.43 / 2.99 %, 9 |
         /// | 0.5° | 0.14 / 0.13 / 0.48 %, 24; 0.10°; 4.43 px | 0.89 / 0.35 / 2.65 %, 10 |
         /// | 0.3° | 0.13 / 0.13 / 0.28 %, 24; 0.09°; 4.05 px | 0.76 / 0.39 / 2.19 %, 10 |
+        /// | 0.2° | 0.15 / 0.13 / 0.58 %, 23; 0.09°; 5.03 px | 0.67 / 0.27 / 2.37 %, 10 |
         ///
-        /// (0.5° sent the seed-5 highway with CAN from 0.11 to 0.48 %, 2.5 → 12.5 px.) The
+        /// The seed-5 highway is not monotone in the limit: with CAN 0.11 % at 1.15°, 0.11 % at
+        /// 0.7°, 0.48 % (12.5 px) at 0.5°, 0.08 % at 0.3°, 0.58 % (27 px) at 0.2°; without
+        /// scale its marker error reaches 34 px at 0.2°. 0.3° is near the edge of what these
+        /// drives allow; 0.7° is the cheaper, more conservative setting. The
         /// highways without scale still shrink (0.95–2.2 % ATE), less than before. Cost: more
         /// world points. Lock-step on the 480² seed-1 urban drive (local BA waited for), the
         /// world stage's mean went 22 → 34–37 ms a frame (0.7°: 27 ms, 0.5°: 34 ms) and the

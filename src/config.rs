@@ -467,6 +467,12 @@ impl Config {
                     "slam.{name}.cabin_rotation_prior_deg = {c} must be ≥ 0 (0 = off)"
                 ));
             }
+            let c = b.cabin_tracking_prior_deg;
+            if !(c.is_finite() && c >= 0.0) {
+                return Err(format!(
+                    "slam.{name}.cabin_tracking_prior_deg = {c} must be ≥ 0 (0 = off)"
+                ));
+            }
             let m = b.init_max_heading_deg;
             if !(m.is_finite() && (0.0..=90.0).contains(&m)) {
                 return Err(format!(
@@ -590,6 +596,16 @@ mod tests {
         assert_eq!(ok.slam.intra.cabin_rotation_prior_deg, 0.0);
         let e = Config::parse("[slam.extra]\ncabin_rotation_prior_deg = -1.0\n", "x").unwrap_err();
         assert!(e.msg.contains("slam.extra.cabin_rotation_prior_deg"), "{e}");
+        // The cabin's rotation in tracking: the world's, 0.1° a frame; settable; a NaN or
+        // negative σ is refused.
+        assert_eq!(ok.slam.extra.cabin_tracking_prior_deg, 0.1);
+        assert_eq!(ok.slam.intra.cabin_tracking_prior_deg, 0.0);
+        let off = Config::parse("[slam.extra]\ncabin_tracking_prior_deg = 0.0\n", "x").unwrap();
+        assert_eq!(off.slam.extra.cabin_tracking_prior_deg, 0.0);
+        let e = Config::parse("[slam.extra]\ncabin_tracking_prior_deg = -0.1\n", "x").unwrap_err();
+        assert!(e.msg.contains("slam.extra.cabin_tracking_prior_deg"), "{e}");
+        let e = Config::parse("[slam.extra]\ncabin_tracking_prior_deg = nan\n", "x").unwrap_err();
+        assert!(e.msg.contains("slam.extra.cabin_tracking_prior_deg"), "{e}");
         let e = Config::parse("[runtime]\nmode = \"fast\"\n", "x.toml").unwrap_err();
         assert!(e.to_string().contains("x.toml:2"), "{e}");
     }

@@ -508,6 +508,10 @@ impl Stage for SlamStage {
             s.self_check_new_maps,
         );
         stats.count(&format!("slam.{n}.can_pose_priors"), s.can_pose_priors);
+        stats.count(
+            &format!("slam.{n}.cabin_tracking_priors"),
+            s.cabin_tracking_priors,
+        );
         stats.count(&format!("slam.{n}.patch_refinements"), s.patch_refinements);
         stats.count(
             &format!("slam.{n}.metric"),

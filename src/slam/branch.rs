@@ -71,9 +71,12 @@ pub struct SlamBranch {
     pub(super) chain: Option<RotationChain>,
     /// Whether the current frame got a rotation-only pose (in `cur.tcw`).
     pub(super) rot_only_frame: bool,
-    /// The CAN step factor of the frame being tracked (`can_tracking_prior`; `None` outside
-    /// `track_frame`, so relocalisation gets none).
-    pub(super) can_prior: Option<super::distance_prior::CentrePrior>,
+    /// The motion factors of the frame being tracked (the CAN step, `can_tracking_prior`;
+    /// the cabin's rotation, `cabin_tracking_prior_deg`); none outside `track_frame`, so
+    /// relocalisation gets none.
+    pub(super) priors: super::optimizer::PosePriors,
+    /// The car's orientation at the last tracked frames (`cabin_tracking_prior`).
+    pub(super) car: super::cabin_tracking_prior::CarRotations,
     /// Buffers of the rotation-only estimate.
     pub(super) rot_scratch: super::rotation_only::RotationScratch,
     /// `new_map_continues`: the last tracked frame before tracking was lost, until a map
@@ -217,7 +220,8 @@ impl SlamBranch {
             final_traj,
             chain: None,
             rot_only_frame: false,
-            can_prior: None,
+            priors: Default::default(),
+            car: Default::default(),
             rot_scratch: Default::default(),
             continuation: None,
             continuation_base: None,
@@ -303,6 +307,7 @@ impl SlamBranch {
         self.chain = None;
         self.continuation_base = None;
         self.velocity = None;
+        self.car.clear();
         self.ref_kf = None;
         self.lost_since_ns = None;
         self.self_check
@@ -791,6 +796,7 @@ impl Tracker for SlamBranch {
                     self.state = TrackingState::Lost;
                     self.lost_since_ns = Some(t_ns);
                     self.velocity = None;
+                    self.car.clear();
                     if self.map.keyframes.len() < EARLY_LOSS_KEYFRAMES
                         && self.cur.len() >= self.cfg.init_min_features
                     {

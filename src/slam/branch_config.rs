@@ -77,6 +77,12 @@ pub struct BranchConfig {
     /// kernel (`cabin_rotation_prior`). 0 = off (ORB-SLAM has none; the world: 0.2°, see
     /// `for_context`; the cabin branch receives no such rotations).
     pub cabin_rotation_prior_deg: f64,
+    /// σ (degrees per frame at 30 FPS) of the cabin rotation factor in pose-only tracking:
+    /// the frame's rotation predicted from the cabin branch's rotation of the same frame and
+    /// the car's orientation at the last frames, also used as the motion model's rotation
+    /// (`cabin_tracking_prior`). 0 = off (ORB-SLAM has none; the world: see `for_context`;
+    /// the cabin branch receives no such rotations).
+    pub cabin_tracking_prior_deg: f64,
     /// Before the map exists, track the camera's rotation from the initialisation's
     /// reference frame and report it (state `RotationOnly`, centre held at the reference's;
     /// `rotation_only`). Off by default (ORB-SLAM has none); on for the cabin (see
@@ -215,6 +221,7 @@ impl Default for BranchConfig {
             init_max_heading_deg: 0.0,
             init_lo_ransac: false,
             cabin_rotation_prior_deg: 0.0,
+            cabin_tracking_prior_deg: 0.0,
             rotation_only_before_init: false,
             min_inliers: 30,
             min_inliers_after_reloc: 50,
@@ -514,6 +521,27 @@ impl BranchConfig {
         /// reference camera that the warp assumes is a poor model of the road seen at a
         /// grazing angle.
         const INTRA_PATCH_REFINEMENT: bool = true;
+        /// World branch: the cabin's rotation in tracking (`cabin_tracking_prior_deg`, σ
+        /// 0.1° a frame; `cabin_tracking_prior`): the frame's rotation predicted from the
+        /// cabin's of the same frame and the car's orientation at the last frames, as the
+        /// motion model's rotation and as a factor of the pose-only optimisation. The cabin
+        /// holds a frame's rotation better than the far scenery does (online frame-to-frame
+        /// error 0.06° against the world's 0.09°, 24 480² drives), and the car's orientation
+        /// does not move in a glance. Found on a run with the cabin's keyframes at half the
+        /// baseline rule (not landed): on the seed-8 highway the world's rotation drifted
+        /// after a glance (13° out and back in 15 frames) at 0.8° a frame, 17° off ten
+        /// frames later, ATE 0.23 → 5.72 %; with the factor (σ 0.2°) 0.14 %. Measured on the
+        /// 24 480² drives of seeds 1–8 with `can_speed` (σ 0.2° / 0.1°): world ATE mean /
+        /// median / worst 0.13 / 0.13 / 0.28 % → 0.13 / 0.12 / 0.21 % / 0.12 / 0.11 / 0.28
+        /// %, ≤ 0.5 % on 24 of 24 in each; online frame-to-frame rotation mean 0.09 → 0.09 /
+        /// 0.08°, worst 0.19 → 0.18 / 0.16°; marker error mean 4.05 → 4.05 / 4.06 px, median
+        /// 3.11 → 2.92 / 2.70 px; the cabin identical. Default config (no scale), seeds 1–5:
+        /// with σ 0.2° ATE mean 0.76 → 0.73 %, median 0.39 → 0.44 %, ≤ 0.5 % on 10 → 8 of 15
+        /// (the seed-1 and seed-3 urban 0.43 / 0.39 → 0.63 / 0.50 %); with σ 0.1° mean 0.68
+        /// %, median 0.27 %, worst 2.19 → 1.93 %, ≤ 0.5 % on 10 of 15 (better on 12; worse
+        /// on the seed-2 highway 0.95 → 1.33 %, the seed-1 garage 0.10 → 0.14 %), marker
+        /// error mean 5.71 → 5.41 px, worst 10.17 → 8.29 px, frame-to-frame 0.10 → 0.08°.
+        const EXTRA_CABIN_TRACKING_PRIOR_DEG: f64 = 0.1;
         let base = BranchConfig {
             init_min_parallax_deg: INIT_PARALLAX_DEG,
             init_try_other_model: true,
@@ -538,6 +566,7 @@ impl BranchConfig {
                 init_max_heading_deg: EXTRA_INIT_MAX_HEADING_DEG,
                 init_lo_ransac: EXTRA_INIT_LO_RANSAC,
                 cabin_rotation_prior_deg: EXTRA_CABIN_ROTATION_PRIOR_DEG,
+                cabin_tracking_prior_deg: EXTRA_CABIN_TRACKING_PRIOR_DEG,
                 triangulation_min_parallax_deg: EXTRA_TRIANGULATION_MIN_PARALLAX_DEG,
                 ..base
             },
@@ -581,4 +610,6 @@ pub struct BranchStats {
     pub patch_refinements: u64,
     /// Tracked frames whose pose held a CAN step factor (`can_tracking_prior`).
     pub can_pose_priors: u64,
+    /// Tracked frames whose pose held a cabin rotation factor (`cabin_tracking_prior_deg`).
+    pub cabin_tracking_priors: u64,
 }

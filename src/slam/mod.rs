@@ -4,6 +4,7 @@
 pub mod branch;
 pub mod branch_config;
 pub mod cabin_rotation_prior;
+pub mod cabin_tracking_prior;
 pub mod can_scale;
 pub mod distance_prior;
 pub mod final_trajectory;

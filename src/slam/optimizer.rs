@@ -104,18 +104,26 @@ pub fn optimize_pose(
     obs: &[PoseObs],
     outlier: &mut [bool],
 ) -> usize {
-    optimize_pose_with(camera, tcw, obs, outlier, None)
+    optimize_pose_with(camera, tcw, obs, outlier, &PosePriors::default())
 }
 
-/// [`optimize_pose`] with an optional metric step factor on the camera centre (CAN speed,
-/// `distance_prior::CentrePrior`), under the Huber kernel in every round; it is never
-/// classified as an outlier.
+/// Motion factors of one frame's pose-only optimisation, besides its reprojections.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct PosePriors {
+    /// Metric step of the camera centre from CAN speed (`can_tracking_prior`).
+    pub centre: Option<super::distance_prior::CentrePrior>,
+    /// Rotation predicted from the cabin branch's (`cabin_tracking_prior_deg`).
+    pub rotation: Option<super::cabin_tracking_prior::RotationPrior>,
+}
+
+/// [`optimize_pose`] with optional motion factors ([`PosePriors`]), under the Huber kernel
+/// in every round; they are never classified as outliers.
 pub fn optimize_pose_with(
     camera: &Camera,
     tcw: &mut Isometry3<f64>,
     obs: &[PoseObs],
     outlier: &mut [bool],
-    prior: Option<&super::distance_prior::CentrePrior>,
+    priors: &PosePriors,
 ) -> usize {
     if obs.len() < 3 {
         return 0;
@@ -151,11 +159,20 @@ pub fn optimize_pose_with(
             if n < 3 {
                 break;
             }
-            if let Some(p) = prior {
+            if let Some(p) = &priors.centre {
                 let (e, j) = p.linearise(tcw);
                 let w = p.inv_sigma2 * huber_weight(e * e * p.inv_sigma2);
                 h += j * j.transpose() * w;
                 b -= j * e * w;
+            }
+            if let Some(p) = &priors.rotation {
+                // ∂e/∂ω = I, ∂e/∂v = 0.
+                let e = p.residual(tcw);
+                let w = p.inv_sigma2 * huber_weight(e.norm_squared() * p.inv_sigma2);
+                for k in 0..3 {
+                    h[(k, k)] += w;
+                    b[k] -= e[k] * w;
+                }
             }
             let Some(d) = h.cholesky().map(|c| c.solve(&b)) else {
                 tracing::trace!("pose-only: cholesky failed with {n} observations");
@@ -706,7 +723,11 @@ mod tests {
         let step_error = |prior: Option<&CentrePrior>| {
             let mut est = Isometry3::translation(0.0, 0.0, -0.8);
             let mut outl = vec![false; obs.len()];
-            let n = optimize_pose_with(&c, &mut est, &obs, &mut outl, prior);
+            let priors = PosePriors {
+                centre: prior.copied(),
+                rotation: None,
+            };
+            let n = optimize_pose_with(&c, &mut est, &obs, &mut outl, &priors);
             assert!(n >= 35, "inliers {n}");
             (centre(&est).z - 1.0).abs()
         };

@@ -98,12 +98,16 @@ impl SlamBranch {
         }
         // Its inputs (the last frame, the motion model, CAN) stay fixed while this frame is
         // tracked: built once for every pose optimisation below.
-        self.can_prior = self.can_pose_prior();
+        self.priors.centre = self.can_pose_prior();
+        self.priors.rotation = self.cabin_rotation_prior();
         let ok = self.track_frame_steps();
-        if ok && self.can_prior.is_some() {
+        if ok && self.priors.centre.is_some() {
             self.stats.can_pose_priors += 1;
         }
-        self.can_prior = None;
+        if ok && self.priors.rotation.is_some() {
+            self.stats.cabin_tracking_priors += 1;
+        }
+        self.priors = Default::default();
         ok
     }
 
@@ -120,7 +124,7 @@ impl SlamBranch {
                 // The view changed too fast for the last frame's points (a gantry passing
                 // overhead on the highway takes most of them at once): search the local
                 // map directly around the predicted pose, with a wider window.
-                self.cur.tcw = super::optimizer::renormalize(&(v * self.last.tcw));
+                self.cur.tcw = self.predicted_pose(&v);
                 self.cur.points.iter_mut().for_each(|p| *p = None);
                 return self.track_local_map(PREDICTED_WINDOW_FACTOR);
             }
@@ -129,8 +133,43 @@ impl SlamBranch {
         self.track_local_map(self.cfg.local_search_factor)
     }
 
+    /// The motion model's pose of the current frame: ORB-SLAM's constant velocity,
+    /// `v · T_last`; with the cabin's rotation (`cabin_tracking_prior`), its predicted
+    /// rotation and the camera centre's last step repeated in the map's frame (a glance
+    /// turns the camera, not the car's direction of travel).
+    fn predicted_pose(&self, v: &nalgebra::Isometry3<f64>) -> nalgebra::Isometry3<f64> {
+        let Some(r) = &self.priors.rotation else {
+            return super::optimizer::renormalize(&(v * self.last.tcw));
+        };
+        let c_last = centre(&self.last.tcw);
+        let c_prev = centre(&(v.inverse() * self.last.tcw));
+        let c = 2.0 * c_last - c_prev;
+        nalgebra::Isometry3::from_parts((-(r.r_pred * c)).into(), r.r_pred)
+    }
+
+    /// The cabin rotation factor of the current frame (`cabin_tracking_prior_deg`): when the
+    /// cabin branch has poses of one map at this frame's time and the last frame's, and the
+    /// last frame was tracked on this map.
+    fn cabin_rotation_prior(&self) -> Option<super::cabin_tracking_prior::RotationPrior> {
+        let sigma = self.cfg.cabin_tracking_prior_deg;
+        if sigma.is_nan() || sigma <= 0.0 || self.velocity.is_none() {
+            return None;
+        }
+        let (map, r_c) = self.cabin.at(self.cur.t_ns)?;
+        let q = self
+            .car
+            .predict(self.last.t_ns, self.cur.t_ns, map, self.map.id)?;
+        let dt = (self.cur.t_ns - self.last.t_ns) as f64 / 1e9;
+        Some(super::cabin_tracking_prior::RotationPrior::new(
+            &r_c,
+            &q,
+            sigma.to_radians(),
+            dt,
+        ))
+    }
+
     fn track_motion_model(&mut self, v: nalgebra::Isometry3<f64>) -> bool {
-        self.cur.tcw = super::optimizer::renormalize(&(v * self.last.tcw));
+        self.cur.tcw = self.predicted_pose(&v);
         self.cur.points.iter_mut().for_each(|p| *p = None);
         let mut n = search_from_last(
             &mut self.cur,
@@ -203,7 +242,7 @@ impl SlamBranch {
             &mut self.cur.tcw,
             &s.obs,
             &mut s.outl,
-            self.can_prior.as_ref(),
+            &self.priors,
         );
         for (k, &i) in s.obs_kp.iter().enumerate() {
             self.cur.outlier[i] = false;
@@ -398,8 +437,24 @@ impl SlamBranch {
         s.local_mps.dedup();
     }
 
-    /// After a good pose: velocity, keyframe decision, local mapping.
+    /// After a good pose: velocity, keyframe decision, local mapping, the car's orientation.
     pub(super) fn after_tracking(&mut self) {
+        self.after_tracking_map();
+        if self.cfg.cabin_tracking_prior_deg > 0.0 {
+            match self.cabin.at(self.cur.t_ns) {
+                Some((map, r_c)) => self.car.push(
+                    self.cur.t_ns,
+                    map,
+                    self.map.id,
+                    &r_c,
+                    &self.cur.tcw.rotation,
+                ),
+                None => self.car.clear(),
+            }
+        }
+    }
+
+    fn after_tracking_map(&mut self) {
         self.velocity = Some(super::optimizer::renormalize(
             &(self.cur.tcw * self.last.tcw.inverse()),
         ));

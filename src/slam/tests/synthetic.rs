@@ -1176,3 +1176,89 @@ fn a_branch_that_keeps_failing_its_self_check_starts_a_new_map() {
     assert_eq!(renewed.self_check_failures, 3, "{renewed:?}");
     assert!(renewed.new_maps >= 1);
 }
+
+/// The head's yaw at frame `k` of the glance drive (radians): still for 30 frames, then a
+/// glance to the left at 3° a frame (25°, held for 15 frames) and back, repeated.
+fn glance_yaw(k: usize) -> f64 {
+    let rate = 3f64.to_radians();
+    let phase = k.saturating_sub(30) % 60;
+    let out = (phase.min(8) as f64 + (phase as f64 - 8.0).clamp(0.0, 0.33)) * rate;
+    let back =
+        (phase.saturating_sub(23).min(8) as f64 + (phase as f64 - 31.0).clamp(0.0, 0.33)) * rate;
+    out - back
+}
+
+/// The head's rotation (camera→car) at frame `k` of the glance drive: the yaw about the
+/// camera's vertical axis and a slow nod.
+fn glance_head(k: usize) -> UnitQuaternion<f64> {
+    UnitQuaternion::from_euler_angles(0.01 * (0.2 * k as f64).sin(), glance_yaw(k), 0.0)
+}
+
+/// Online frame-to-frame rotation error (RMS, degrees) of the world branch over the glance
+/// drive's frames (the corridor's car path, the head glancing), with the cabin branch's
+/// rotations fed to it (the head's, 0.02° noise) and `cabin_tracking_prior_deg = sigma`;
+/// also the frames tracked and those whose pose held the factor.
+fn glance_drive(sigma: f64) -> (f64, usize, u64) {
+    let cam = camera();
+    // Few points (62–120 in view, 89 on average): the scenery holds one frame's rotation loosely, as the
+    // far scenery through the windscreen does.
+    let sc = scene(180, 7);
+    let cfg = BranchConfig {
+        cabin_tracking_prior_deg: sigma,
+        ..BranchConfig::default()
+    };
+    let mut b = SlamBranch::new("extra", Context::Extra, cam.clone(), cfg).unwrap();
+    let mut rng = Rng::new(3);
+    let gray = opencv::core::Mat::default();
+    let (mut f, mut out) = (Features::default(), TrackOutput::default());
+    let mut last: Option<(usize, UnitQuaternion<f64>)> = None;
+    let (mut se, mut n, mut ok) = (0.0, 0usize, 0usize);
+    for k in 0..150 {
+        let t_ns = k as i64 * 33_333_333;
+        let head = glance_head(k);
+        let twc = gt_pose(k) * Isometry3::from_parts(Default::default(), head);
+        render(&sc, &cam, &twc, &mut rng, &mut f);
+        let noise = UnitQuaternion::from_scaled_axis(
+            Vector3::new(rng.gauss(), rng.gauss(), rng.gauss()) * 0.02f64.to_radians(),
+        );
+        let cabin = Isometry3::from_parts(Default::default(), noise * head);
+        b.observe_cabin_pose(t_ns, 0, &cabin);
+        b.track(t_ns, &gray, &f, &mut out).unwrap();
+        let pose = out.pose.filter(|_| out.state == TrackingState::Ok);
+        if let Some(p) = pose {
+            ok += 1;
+            if let Some((j, r)) = last.filter(|(j, _)| j + 1 == k) {
+                let gt =
+                    (gt_pose(j).rotation * glance_head(j)).inverse() * (gt_pose(k).rotation * head);
+                let est = r.inverse() * p.rotation;
+                se += gt.angle_to(&est).to_degrees().powi(2);
+                n += 1;
+            }
+        }
+        last = pose.map(|p| (k, p.rotation));
+    }
+    assert!(n >= 100, "only {n} frame pairs tracked");
+    ((se / n as f64).sqrt(), ok, b.stats().cabin_tracking_priors)
+}
+
+#[test]
+fn the_cabins_rotation_steadies_the_world_through_glances() {
+    let sigma = BranchConfig::for_context(Context::Extra).cabin_tracking_prior_deg;
+    let (held, ok_held, priors) = glance_drive(sigma);
+    let (loose, ok_loose, none) = glance_drive(0.0);
+    eprintln!(
+        "frame-to-frame rotation error with the cabin factor {held:.4}° ({ok_held} frames Ok, \
+         {priors} with the factor), without {loose:.4}° ({ok_loose} Ok)"
+    );
+    assert_eq!(none, 0, "a factor with cabin_tracking_prior_deg = 0");
+    assert!(
+        priors >= 120,
+        "{priors} frames held a cabin rotation factor"
+    );
+    assert!(
+        ok_held >= ok_loose,
+        "Ok frames {ok_held} with, {ok_loose} without"
+    );
+    // Measured: 0.043° with it (σ 0.1°), 0.061° without.
+    assert!(held < 0.8 * loose, "with: {held}°, without: {loose}°");
+}

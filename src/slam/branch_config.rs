@@ -541,6 +541,23 @@ impl BranchConfig {
         /// %, median 0.27 %, worst 2.19 → 1.93 %, ≤ 0.5 % on 10 of 15 (better on 12; worse
         /// on the seed-2 highway 0.95 → 1.33 %, the seed-1 garage 0.10 → 0.14 %), marker
         /// error mean 5.71 → 5.41 px, worst 10.17 → 8.29 px, frame-to-frame 0.10 → 0.08°.
+        /// Not every figure moves its way: on the 12 unseen drives of seeds 9–12 with σ 0.1°,
+        /// `can_speed`: ATE 0.13 / 0.11 / 0.21 → 0.15 / 0.13 / 0.24 %, 12 of 12; default
+        /// config 1.13 / 0.34 / 4.91 → 1.19 / 0.38 / 5.34 %, 8 of 12 either way, but the
+        /// seed-10 highway no longer fails its self-check (61 frames and a renewed map
+        /// before, none after). The world's rotation after rotation alignment (evo's
+        /// `-r angle_deg`, whole drive) mean 0.175 → 0.181° (24, `can_speed`), 0.172 → 0.193°
+        /// (15, default), 0.166 → 0.195° (12 unseen, `can_speed`), 0.211 → 0.197° (12 unseen,
+        /// default); held off for the first 3 s of each cabin map (its young map's
+        /// rotation drifts most) it was 0.182° on the 24, so that is not its cause. The
+        /// 1408² seed-1 drives (urban / highway / garage), where the world's own rotation is
+        /// as steady as the cabin's (frame-to-frame 0.04° against 0.03°): `can_speed` ATE
+        /// 0.22 / 0.03 / 0.05 → 0.28 / 0.03 / 0.07 %, marker error 1.59 / 0.46 / 0.44 →
+        /// 1.49 / 0.54 / 0.48 px; default 0.19 / 0.12 / 0.08 → 0.09 / 0.23 / 0.05 %, 1.74 /
+        /// 0.65 / 0.54 → 1.36 / 1.10 / 0.51 px. The prediction alone, without the factor
+        /// (default config, seeds 1–5): ATE mean 0.71 %, median 0.28 %, frame-to-frame
+        /// 0.10°. So the accuracy figures move within the spread of these chaotic runs; what
+        /// the factor adds for sure is a steadier rotation frame to frame and the glances.
         const EXTRA_CABIN_TRACKING_PRIOR_DEG: f64 = 0.1;
         let base = BranchConfig {
             init_min_parallax_deg: INIT_PARALLAX_DEG,

@@ -4,8 +4,9 @@
 //! pose-only optimisation, as a visual-inertial tracker uses its gyroscope.
 //!
 //! Both branches track one camera. With `R^w` the world branch's and `R^c` the cabin
-//! branch's world→camera rotations, `Q = (R^c)ᵀ R^w` is the world map's frame seen from the
-//! cabin's: the car's orientation, which does not move with the head. A head glance turns
+//! branch's world→camera rotations (the rotations of the paper's `extT_C⁻¹` and `inT_C⁻¹`),
+//! `Q = (R^c)ᵀ R^w` is the world map's frame seen from the cabin's: the car's orientation,
+//! which does not move with the head. A head glance turns
 //! the camera by degrees a frame; the car turns by hundredths of a degree a frame on a
 //! highway and at most about one in a tight turn, and slowly changes how fast. So the world
 //! camera's rotation at the current frame is predicted as `R^w_pred = R^c_cur · D · Q_last`,

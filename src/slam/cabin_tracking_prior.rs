@@ -185,26 +185,17 @@ mod tests {
         log.push(0, 1, 7, &r, &r);
         log.push(33 * MS, 1, 7, &r, &r);
         assert!(log.predict(33 * MS, 66 * MS, 1, 7).is_some());
-        assert!(
-            log.predict(0, 66 * MS, 1, 7).is_none(),
-            "not the last frame"
-        );
-        assert!(
-            log.predict(33 * MS, 66 * MS, 2, 7).is_none(),
-            "another cabin map"
-        );
-        assert!(
-            log.predict(33 * MS, 66 * MS, 1, 8).is_none(),
-            "another world map"
-        );
-        assert!(
-            log.predict(33 * MS, 900 * MS, 1, 7).is_none(),
-            "too long after"
-        );
-        assert!(
-            log.predict(33 * MS, 33 * MS, 1, 7).is_none(),
-            "no time passed"
-        );
+        // (last frame's time, this frame's time, cabin map, world map) that predict nothing.
+        let refused = [
+            ((0, 66 * MS, 1, 7), "not the last frame"),
+            ((33 * MS, 66 * MS, 2, 7), "another cabin map"),
+            ((33 * MS, 66 * MS, 1, 8), "another world map"),
+            ((33 * MS, 900 * MS, 1, 7), "too long after"),
+            ((33 * MS, 33 * MS, 1, 7), "no time passed"),
+        ];
+        for ((t_last, t, cabin, world), why) in refused {
+            assert!(log.predict(t_last, t, cabin, world).is_none(), "{why}");
+        }
         // A sample of another map starts the record again: no rate from the old map.
         log.push(
             66 * MS,

@@ -36,9 +36,10 @@ const SPEED_LOG_CAP: usize = 1024;
 /// the world map's unit shrank by about 20 % a second (its camera speed 0.57 → 0.087 map
 /// units a second over 9 s), then collapsed (0.001 within 20 s); every check failed from
 /// then on until the branch was lost (frame 643 of 1 200). World frames tracked with a
-/// passing check: 330 of 1 200 with the first window's unit as the reference, 860 with the last passing window's and a new
-/// map after 3 failures (2 such maps; 982 frames tracked, 122 of them failing); 1 037 with
-/// the world's later 0.3° triangulation limit (1 159 tracked, never lost, 2 maps renewed).
+/// passing check: 330 of 1 200 with the first window's unit as the reference, 860 with the
+/// last passing window's and a new map after 3 failures (2 such maps; 982 frames tracked,
+/// 122 of them failing); 1 037 with the world's later 0.3° triangulation limit (1 159
+/// tracked, never lost, 2 maps renewed).
 const NEW_MAP_AFTER_FAILURES: u32 = 3;
 
 /// Self-check thresholds (part of the branch config).

@@ -99,7 +99,7 @@ impl SlamBranch {
         // Its inputs (the last frame, the motion model, CAN) stay fixed while this frame is
         // tracked: built once for every pose optimisation below.
         self.priors.centre = self.can_pose_prior();
-        self.priors.rotation = self.cabin_rotation_prior();
+        self.priors.rotation = self.cabin_tracking_prior();
         let ok = self.track_frame_steps();
         if ok && self.priors.centre.is_some() {
             self.stats.can_pose_priors += 1;
@@ -150,7 +150,7 @@ impl SlamBranch {
     /// The cabin rotation factor of the current frame (`cabin_tracking_prior_deg`): when the
     /// cabin branch has poses of one map at this frame's time and the last frame's, and the
     /// last frame was tracked on this map.
-    fn cabin_rotation_prior(&self) -> Option<super::cabin_tracking_prior::RotationPrior> {
+    fn cabin_tracking_prior(&self) -> Option<super::cabin_tracking_prior::RotationPrior> {
         let sigma = self.cfg.cabin_tracking_prior_deg;
         if sigma.is_nan() || sigma <= 0.0 || self.velocity.is_none() {
             return None;

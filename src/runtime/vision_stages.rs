@@ -508,6 +508,7 @@ impl Stage for SlamStage {
             s.self_check_new_maps,
         );
         stats.count(&format!("slam.{n}.can_pose_priors"), s.can_pose_priors);
+        stats.count(&format!("slam.{n}.speed_pose_priors"), s.speed_pose_priors);
         stats.count(
             &format!("slam.{n}.cabin_tracking_priors"),
             s.cabin_tracking_priors,

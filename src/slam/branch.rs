@@ -77,6 +77,8 @@ pub struct SlamBranch {
     pub(super) priors: super::optimizer::PosePriors,
     /// The car's orientation at the last tracked frames (`cabin_tracking_prior`).
     pub(super) car: super::cabin_tracking_prior::CarRotations,
+    /// The camera centres of the last tracked frames (`speed_tracking_prior_rel`).
+    pub(super) centres: super::speed_prior::RecentCentres,
     /// Buffers of the rotation-only estimate.
     pub(super) rot_scratch: super::rotation_only::RotationScratch,
     /// `new_map_continues`: the last tracked frame before tracking was lost, until a map
@@ -222,6 +224,7 @@ impl SlamBranch {
             rot_only_frame: false,
             priors: Default::default(),
             car: Default::default(),
+            centres: Default::default(),
             rot_scratch: Default::default(),
             continuation: None,
             continuation_base: None,
@@ -308,6 +311,7 @@ impl SlamBranch {
         self.continuation_base = None;
         self.velocity = None;
         self.car.clear();
+        self.centres.clear();
         self.ref_kf = None;
         self.lost_since_ns = None;
         self.self_check
@@ -797,6 +801,7 @@ impl Tracker for SlamBranch {
                     self.lost_since_ns = Some(t_ns);
                     self.velocity = None;
                     self.car.clear();
+                    self.centres.clear();
                     if self.map.keyframes.len() < EARLY_LOSS_KEYFRAMES
                         && self.cur.len() >= self.cfg.init_min_features
                     {

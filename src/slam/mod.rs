@@ -21,6 +21,7 @@ pub mod patch_align;
 pub mod relocalization;
 pub mod rotation_only;
 pub mod self_check;
+pub mod speed_prior;
 pub mod tracking;
 
 pub use branch::{BranchConfig, BranchStats, MetricScale, SlamBranch};

@@ -98,11 +98,22 @@ impl SlamBranch {
         }
         // Its inputs (the last frame, the motion model, CAN) stay fixed while this frame is
         // tracked: built once for every pose optimisation below.
-        self.priors.centre = self.can_pose_prior();
+        let can = self.can_pose_prior();
+        let speed = if can.is_none() {
+            self.speed_pose_prior()
+        } else {
+            None
+        };
+        let from_speed = speed.is_some();
+        self.priors.centre = can.or(speed);
         self.priors.rotation = self.cabin_tracking_prior();
         let ok = self.track_frame_steps();
         if ok && self.priors.centre.is_some() {
-            self.stats.can_pose_priors += 1;
+            if from_speed {
+                self.stats.speed_pose_priors += 1;
+            } else {
+                self.stats.can_pose_priors += 1;
+            }
         }
         if ok && self.priors.rotation.is_some() {
             self.stats.cabin_tracking_priors += 1;
@@ -279,13 +290,44 @@ impl SlamBranch {
         if d.is_nan() || d < CAN_PRIOR_MIN_DIST_M {
             return None;
         }
+        self.step_prior(v, d, &self.can_distance_config())
+    }
+
+    /// The steady-speed factor on the current frame's centre (`speed_tracking_prior_rel`,
+    /// `speed_prior`): from the last frame's centre along the motion model's step, the
+    /// speed of the last frames times the time since the last one, while the map has no
+    /// metric scale and the last frame was tracked on it.
+    fn speed_pose_prior(&self) -> Option<CentrePrior> {
+        let rel = self.cfg.speed_tracking_prior_rel;
+        if rel.is_nan() || rel <= 0.0 || self.metric {
+            return None;
+        }
+        let v = self.velocity.as_ref()?;
+        let speed = self.centres.speed(self.last.t_ns, self.map.id)?;
+        let d = speed * (self.cur.t_ns - self.last.t_ns) as f64 / 1e9;
+        let cfg = super::distance_prior::DistancePriorConfig {
+            rel_sigma: rel,
+            abs_sigma_m: super::speed_prior::ABS_SIGMA,
+        };
+        self.step_prior(v, d, &cfg)
+    }
+
+    /// A step factor of length `d` from the last frame's centre along the motion model's
+    /// (velocity `v`) step; none when that step is under `CAN_PRIOR_MIN_MODEL_STEP` of `d`
+    /// (its direction is noise: a car pulling away).
+    fn step_prior(
+        &self,
+        v: &nalgebra::Isometry3<f64>,
+        d: f64,
+        cfg: &super::distance_prior::DistancePriorConfig,
+    ) -> Option<CentrePrior> {
         let c0 = centre(&self.last.tcw);
         let step = centre(&(v * self.last.tcw)) - c0;
         let len = step.norm();
-        if len.is_nan() || len < CAN_PRIOR_MIN_MODEL_STEP * d {
+        if d.is_nan() || d < 0.0 || len.is_nan() || len < CAN_PRIOR_MIN_MODEL_STEP * d {
             return None;
         }
-        CentrePrior::new(c0, step, d, &self.can_distance_config())
+        CentrePrior::new(c0, step, d, cfg)
     }
 
     /// Local map tracking; `th` widens the search window. `true` when enough inliers.
@@ -440,6 +482,10 @@ impl SlamBranch {
     /// After a good pose: velocity, keyframe decision, local mapping, the car's orientation.
     pub(super) fn after_tracking(&mut self) {
         self.after_tracking_map();
+        if self.cfg.speed_tracking_prior_rel > 0.0 {
+            self.centres
+                .push(self.cur.t_ns, self.map.id, centre(&self.cur.tcw));
+        }
         if self.cfg.cabin_tracking_prior_deg > 0.0 {
             match self.cabin.at(self.cur.t_ns) {
                 Some((map, r_c)) => self.car.push(

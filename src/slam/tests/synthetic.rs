@@ -1064,11 +1064,10 @@ fn far_drive_pose(k: usize) -> Isometry3<f64> {
 /// hid the near side of the road on the synthetic seed-8 highway).
 const FAR_ONLY: std::ops::Range<usize> = 50..70;
 
-/// Online step-length error (RMS, m, over `FAR_ONLY`) of a metric (`can_speed`) world
-/// branch on the far drive, and the frames whose pose held a CAN step factor.
-fn far_drive_step_error(can_tracking_prior: bool) -> (f64, u64) {
-    let cam = camera();
-    // Near scenery (5–40 m) builds a good metric map; the far one (300–1500 m) alone barely
+/// The far drive's scenery: near (5–40 m) and far (300–1500 m) points, and the far ones
+/// alone (`FAR_ONLY`).
+fn far_drive_scenes() -> (Scene, Scene) {
+    // Near scenery (5–40 m) builds a good map (metric with CAN); the far one (300–1500 m) alone barely
     // moves with a 1 m step.
     let full = scene_with(3000, 11, |r| {
         if r.uniform() < 0.7 {
@@ -1093,6 +1092,14 @@ fn far_drive_step_error(can_tracking_prior: bool) -> (f64, u64) {
             far.octaves.push(full.octaves[i]);
         }
     }
+    (full, far)
+}
+
+/// Online step-length error (RMS, m, over `FAR_ONLY`) of a metric (`can_speed`) world
+/// branch on the far drive, and the frames whose pose held a CAN step factor.
+fn far_drive_step_error(can_tracking_prior: bool) -> (f64, u64) {
+    let cam = camera();
+    let (full, far) = far_drive_scenes();
     let cfg = BranchConfig {
         metric_scale: crate::slam::MetricScale::CanSpeed,
         can_tracking_prior,
@@ -1138,6 +1145,64 @@ fn can_speed_holds_the_step_length_that_far_scenery_leaves_loose() {
     // Measured: 0.08 m with it, 0.15 m without (σ of a 1 m step: 0.07 m).
     assert!(held < 0.1, "step error {held} m with the CAN factor");
     assert!(loose > 1.5 * held, "without: {loose} m, with: {held} m");
+}
+
+/// Online step jitter of a world branch without a metric scale on the far drive, with
+/// `speed_tracking_prior_rel = rel`: the RMS change of the step length from one frame to
+/// the next over frames 40–89 (after the near scenery's first map, through `FAR_ONLY` and
+/// after it), relative to the mean step (the true step is 1 m a frame throughout); and the
+/// frames whose pose held the factor.
+fn far_drive_step_jitter(rel: f64) -> (f64, u64) {
+    let cam = camera();
+    let (full, far) = far_drive_scenes();
+    let cfg = BranchConfig {
+        speed_tracking_prior_rel: rel,
+        ..BranchConfig::default()
+    };
+    // The unwrap: a default config with a valid σ; a failure fails the test.
+    let mut b = SlamBranch::new("extra", Context::Extra, cam.clone(), cfg).unwrap();
+    let mut rng = Rng::new(5);
+    let gray = opencv::core::Mat::default();
+    let mut f = Features::default();
+    let mut out = TrackOutput::default();
+    let mut steps: Vec<(usize, f64)> = Vec::new();
+    let mut last: Option<(usize, Vector3<f64>)> = None;
+    for k in 0..90 {
+        let t_ns = k as i64 * 33_333_333;
+        let sc = if FAR_ONLY.contains(&k) { &far } else { &full };
+        render(sc, &cam, &far_drive_pose(k), &mut rng, &mut f);
+        // The unwrap: tracking a rendered frame returns no error; one fails the test.
+        b.track(t_ns, &gray, &f, &mut out).unwrap();
+        let pose = out.pose.filter(|_| out.state == TrackingState::Ok);
+        if let (Some(p), Some((j, c))) = (pose, last) {
+            if j + 1 == k {
+                steps.push((k, (p.translation.vector - c).norm()));
+            }
+        }
+        last = pose.map(|p| (k, p.translation.vector));
+    }
+    assert!(!b.is_metric());
+    let pairs: Vec<(f64, f64)> = steps
+        .windows(2)
+        .filter(|w| w[0].0 + 1 == w[1].0 && w[1].0 > 40)
+        .map(|w| (w[0].1, w[1].1))
+        .collect();
+    assert!(pairs.len() >= 40, "only {} consecutive steps", pairs.len());
+    let mean = pairs.iter().map(|p| p.1).sum::<f64>() / pairs.len() as f64;
+    let ms = pairs.iter().map(|(a, b)| (b - a).powi(2)).sum::<f64>() / pairs.len() as f64;
+    (ms.sqrt() / mean, b.stats().speed_pose_priors)
+}
+
+#[test]
+fn a_steady_speed_holds_the_step_that_far_scenery_leaves_loose_without_a_metric_scale() {
+    let rel = BranchConfig::for_context(Context::Extra).speed_tracking_prior_rel;
+    let (held, priors) = far_drive_step_jitter(rel);
+    let (loose, none) = far_drive_step_jitter(0.0);
+    eprintln!("step jitter with the speed factor {held:.4} ({priors} frames), without {loose:.4}");
+    assert_eq!(none, 0, "a factor with speed_tracking_prior_rel = 0");
+    assert!(priors >= 40, "{priors} frames held a speed factor");
+    // Measured: 0.098 with it (σ 2 %), 0.207 without.
+    assert!(held < 0.6 * loose, "with: {held}, without: {loose}");
 }
 
 /// The world branch (no metric scale) on the corridor for 8 s, CAN at the camera's 3 m/s

@@ -566,28 +566,30 @@ impl BranchConfig {
         /// 0.10°. So the accuracy figures move within the spread of these chaotic runs; what
         /// the factor adds for sure is a steadier rotation frame to frame and the glances.
         const EXTRA_CABIN_TRACKING_PRIOR_DEG: f64 = 0.1;
-        /// World branch: the steady-speed factor in tracking while the map has no metric
-        /// scale (`speed_tracking_prior_rel`, σ 2 % of the step; `speed_prior`). Measured
-        /// in session 24 on the 15 480² drives of seeds 1–5, default config (before →
-        /// after): world ATE mean 0.68 → 0.51 %, median 0.27 → 0.34 %, worst 1.93 → 1.34 %,
-        /// ≤ 0.5 % on 10 → 10; the five highways 1.84 / 1.33 / 1.56 / 1.93 / 1.52 → 1.34 /
-        /// 0.99 / 1.15 / 0.95 / 1.06 % (the map's unit after 9 s 0.63–0.77 → 0.70–0.84 of
-        /// its first second's), the urban drives worse, mean 0.28 → 0.33 % (0.41 / 0.35 /
-        /// 0.27 / 0.17 / 0.22 → 0.34 / 0.38 / 0.38 / 0.25 / 0.29 %: the second's mean speed
-        /// lags a braking car), the garages 0.13 → 0.11 %; marker error mean 5.41 → 4.88
-        /// px; online ATE mean 0.66 → 0.50 %, median 0.19 → 0.28 %; frame-to-frame
-        /// rotation 0.08 → 0.09° mean. The 40 s highway (`synth --preset highway --seed 2
-        /// --frames 1200 --subsamples 1`): self-check failures 6 (122 frames) → 0, maps
-        /// renewed by it 2 → 0, ATE 28.0 → 9.1 %. The 24 `can_speed` drives are identical
-        /// (a metric map has the CAN step factor instead; no frame held this one). Also
-        /// measured, not kept: the speed over a third of a second (highways 1.54 / 1.52 /
-        /// 1.00 / 1.00 / 1.37 %, the 40 s highway 12.0 %, no failure); the speed over two
-        /// seconds extrapolated with its acceleration (urban mean 0.25 %, highways 1.35 /
-        /// 0.92 / 1.09 / 1.68 / 1.28 %, but the 40 s highway failed 3 checks, one map
-        /// renewed, ATE 28.1 %). These drives are chaotic: the prototype of the third-of-a-
-        /// second form, with σ 2 % and no absolute part, had the highways at 0.99 / 0.65 /
-        /// 0.60 / 0.80 / 0.82 %, so single figures move by ±0.3 % with small changes; every
-        /// form bettered the five highways' mean, 1.64 % → 0.77–1.29 %.
+        /// World branch: the steady-speed factor in tracking while the map has no metric scale
+        /// (`speed_tracking_prior_rel`, σ 2 % of the step; `speed_prior`). Measured in session 24
+        /// on the 15 480² drives of seeds 1–5, default config (before → after): world ATE mean 0.68
+        /// → 0.51 %, median 0.27 → 0.34 %, worst 1.93 → 1.34 %, ≤ 0.5 % on 10 → 10; the five
+        /// highways 1.84 / 1.33 / 1.56 / 1.93 / 1.52 → 1.34 / 0.99 / 1.15 / 0.95 / 1.06 % (the
+        /// map's unit after 9 s 0.63–0.77 → 0.70–0.84 of its first second's), the urban drives
+        /// worse, mean 0.28 → 0.33 % (0.41 / 0.35 / 0.27 / 0.17 / 0.22 → 0.34 / 0.38 / 0.38 / 0.25
+        /// / 0.29 %: the second's mean speed lags a braking car), the garages 0.13 → 0.11 %; marker
+        /// error mean 5.41 → 4.88 px; online ATE mean 0.66 → 0.50 %, median 0.19 → 0.28 %;
+        /// frame-to-frame rotation 0.08 → 0.09° mean. The 40 s highway (`synth --preset highway
+        /// --seed 2 --frames 1200 --subsamples 1`): self-check failures 6 (122 frames) → 0, maps
+        /// renewed by it 2 → 0, ATE 28.0 → 9.1 %. The 12 unseen drives of seeds 9–12, default
+        /// config: ATE mean 1.19 → 0.66 %, median 0.38 → 0.26 %, worst 5.34 → 1.85 %, ≤ 0.5 % on 8
+        /// → 7 (the seed-9 urban 0.47 → 0.58 %), every highway better. 1408², seed 1 (urban /
+        /// highway / garage), default: ATE 0.09 / 0.23 / 0.05 → 0.17 / 0.17 / 0.04 %, marker error
+        /// 1.36 / 1.10 / 0.51 → 1.41 / 0.82 / 0.45 px. The 24 `can_speed` drives are identical (a
+        /// metric map has the CAN step factor instead; no frame held this one). Also measured, not
+        /// kept: the speed over a third of a second (highways 1.54 / 1.52 / 1.00 / 1.00 / 1.37 %,
+        /// the 40 s highway 12.0 %, no failure); the speed over two seconds extrapolated with its
+        /// acceleration (urban mean 0.25 %, highways 1.35 / 0.92 / 1.09 / 1.68 / 1.28 %, but the 40
+        /// s highway failed 3 checks, one map renewed, ATE 28.1 %). These drives are chaotic: the
+        /// prototype of the third-of-a- second form, with σ 2 % and no absolute part, had the
+        /// highways at 0.99 / 0.65 / 0.60 / 0.80 / 0.82 %, so single figures move by ±0.3 % with
+        /// small changes; every form bettered the five highways' mean, 1.64 % → 0.77–1.29 %.
         const EXTRA_SPEED_TRACKING_PRIOR_REL: f64 = 0.02;
         let base = BranchConfig {
             init_min_parallax_deg: INIT_PARALLAX_DEG,

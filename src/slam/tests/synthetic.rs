@@ -1095,43 +1095,64 @@ fn far_drive_scenes() -> (Scene, Scene) {
     (full, far)
 }
 
-/// Online step-length error (RMS, m, over `FAR_ONLY`) of a metric (`can_speed`) world
-/// branch on the far drive, and the frames whose pose held a CAN step factor.
-fn far_drive_step_error(can_tracking_prior: bool) -> (f64, u64) {
+/// The world branch with `cfg` on the far drive (CAN at `can_mps` when given): the
+/// branch, and each step between consecutive tracked frames as `(frame, online step
+/// length, true step length)`.
+fn far_drive_steps(
+    cfg: BranchConfig,
+    can_mps: Option<f64>,
+) -> (SlamBranch, Vec<(usize, f64, f64)>) {
     let cam = camera();
     let (full, far) = far_drive_scenes();
-    let cfg = BranchConfig {
-        metric_scale: crate::slam::MetricScale::CanSpeed,
-        can_tracking_prior,
-        ..BranchConfig::default()
-    };
+    // The unwrap: the callers' configs are valid; a failure fails the test.
     let mut b = SlamBranch::new("extra", Context::Extra, cam.clone(), cfg).unwrap();
     let mut rng = Rng::new(5);
     let gray = opencv::core::Mat::default();
     let mut f = Features::default();
     let mut out = TrackOutput::default();
     let mut last: Option<(usize, Vector3<f64>)> = None;
-    let (mut se, mut n) = (0.0, 0);
+    let mut steps = Vec::new();
     for k in 0..90 {
         let t_ns = k as i64 * 33_333_333;
         let sc = if FAR_ONLY.contains(&k) { &far } else { &full };
         render(sc, &cam, &far_drive_pose(k), &mut rng, &mut f);
-        b.observe_speed(t_ns, 30.0);
+        if let Some(v) = can_mps {
+            b.observe_speed(t_ns, v);
+        }
+        // The unwrap: tracking a rendered frame returns no error; one fails the test.
         b.track(t_ns, &gray, &f, &mut out).unwrap();
         let pose = out.pose.filter(|_| out.state == TrackingState::Ok);
         if let (Some(p), Some((j, c))) = (pose, last) {
-            if j + 1 == k && FAR_ONLY.contains(&k) {
+            if j + 1 == k {
                 let gt = (far_drive_pose(k).translation.vector
                     - far_drive_pose(j).translation.vector)
                     .norm();
-                se += ((p.translation.vector - c).norm() - gt).powi(2);
-                n += 1;
+                steps.push((k, (p.translation.vector - c).norm(), gt));
             }
         }
         last = pose.map(|p| (k, p.translation.vector));
     }
+    (b, steps)
+}
+
+/// Online step-length error (RMS, m, over `FAR_ONLY`) of a metric (`can_speed`) world
+/// branch on the far drive, and the frames whose pose held a CAN step factor.
+fn far_drive_step_error(can_tracking_prior: bool) -> (f64, u64) {
+    let cfg = BranchConfig {
+        metric_scale: crate::slam::MetricScale::CanSpeed,
+        can_tracking_prior,
+        ..BranchConfig::default()
+    };
+    let (b, steps) = far_drive_steps(cfg, Some(30.0));
+    let far: Vec<f64> = steps
+        .iter()
+        .filter(|s| FAR_ONLY.contains(&s.0))
+        .map(|s| s.1 - s.2)
+        .collect();
+    let n = far.len();
     assert!(b.is_metric(), "the map never took CAN's scale");
     assert!(n >= 15, "only {n} steps tracked on the far scenery");
+    let se: f64 = far.iter().map(|e| e * e).sum();
     ((se / n as f64).sqrt(), b.stats().can_pose_priors)
 }
 
@@ -1153,34 +1174,11 @@ fn can_speed_holds_the_step_length_that_far_scenery_leaves_loose() {
 /// after it), relative to the mean step (the true step is 1 m a frame throughout); and the
 /// frames whose pose held the factor.
 fn far_drive_step_jitter(rel: f64) -> (f64, u64) {
-    let cam = camera();
-    let (full, far) = far_drive_scenes();
     let cfg = BranchConfig {
         speed_tracking_prior_rel: rel,
         ..BranchConfig::default()
     };
-    // The unwrap: a default config with a valid σ; a failure fails the test.
-    let mut b = SlamBranch::new("extra", Context::Extra, cam.clone(), cfg).unwrap();
-    let mut rng = Rng::new(5);
-    let gray = opencv::core::Mat::default();
-    let mut f = Features::default();
-    let mut out = TrackOutput::default();
-    let mut steps: Vec<(usize, f64)> = Vec::new();
-    let mut last: Option<(usize, Vector3<f64>)> = None;
-    for k in 0..90 {
-        let t_ns = k as i64 * 33_333_333;
-        let sc = if FAR_ONLY.contains(&k) { &far } else { &full };
-        render(sc, &cam, &far_drive_pose(k), &mut rng, &mut f);
-        // The unwrap: tracking a rendered frame returns no error; one fails the test.
-        b.track(t_ns, &gray, &f, &mut out).unwrap();
-        let pose = out.pose.filter(|_| out.state == TrackingState::Ok);
-        if let (Some(p), Some((j, c))) = (pose, last) {
-            if j + 1 == k {
-                steps.push((k, (p.translation.vector - c).norm()));
-            }
-        }
-        last = pose.map(|p| (k, p.translation.vector));
-    }
+    let (b, steps) = far_drive_steps(cfg, None);
     assert!(!b.is_metric());
     let pairs: Vec<(f64, f64)> = steps
         .windows(2)

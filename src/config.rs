@@ -479,6 +479,12 @@ impl Config {
                     "slam.{name}.speed_tracking_prior_rel = {r} must be ≥ 0 (0 = off)"
                 ));
             }
+            let r = b.speed_distance_prior_rel;
+            if !(r.is_finite() && r >= 0.0) {
+                return Err(format!(
+                    "slam.{name}.speed_distance_prior_rel = {r} must be ≥ 0 (0 = off)"
+                ));
+            }
             let m = b.init_max_heading_deg;
             if !(m.is_finite() && (0.0..=90.0).contains(&m)) {
                 return Err(format!(
@@ -612,19 +618,28 @@ mod tests {
         assert!(e.msg.contains("slam.extra.cabin_tracking_prior_deg"), "{e}");
         let e = Config::parse("[slam.extra]\ncabin_tracking_prior_deg = nan\n", "x").unwrap_err();
         assert!(e.msg.contains("slam.extra.cabin_tracking_prior_deg"), "{e}");
-        // The steady-speed factor: the world's, 2 % of the step; the cabin's off; 0 settable;
-        // a negative or infinite σ is refused.
-        assert_eq!(ok.slam.extra.speed_tracking_prior_rel, 0.02);
-        assert_eq!(ok.slam.intra.speed_tracking_prior_rel, 0.0);
-        let off = Config::parse("[slam.extra]\nspeed_tracking_prior_rel = 0.0\n", "x").unwrap();
-        assert_eq!(off.slam.extra.speed_tracking_prior_rel, 0.0);
-        for bad in ["-0.01", "inf"] {
-            let e = Config::parse(
-                &format!("[slam.extra]\nspeed_tracking_prior_rel = {bad}\n"),
-                "x",
-            )
-            .unwrap_err();
-            assert!(e.msg.contains("slam.extra.speed_tracking_prior_rel"), "{e}");
+        // The steady-speed factors, on each frame's step in tracking and on the local BA's
+        // keyframe pairs: the world's σ 2 %; the cabin's off; 0 settable; a negative,
+        // infinite or NaN σ is refused with the key's name.
+        let speed_rels = |c: &Config| {
+            let (e, i) = (&c.slam.extra, &c.slam.intra);
+            [
+                (e.speed_tracking_prior_rel, i.speed_tracking_prior_rel),
+                (e.speed_distance_prior_rel, i.speed_distance_prior_rel),
+            ]
+        };
+        assert_eq!(speed_rels(&ok), [(0.02, 0.0), (0.02, 0.0)]);
+        for (k, key) in ["speed_tracking_prior_rel", "speed_distance_prior_rel"]
+            .into_iter()
+            .enumerate()
+        {
+            let off = Config::parse(&format!("[slam.extra]\n{key} = 0.0\n"), "x").unwrap();
+            assert_eq!(speed_rels(&off)[k], (0.0, 0.0), "{key}");
+            assert_eq!(speed_rels(&off)[1 - k], (0.02, 0.0), "{key}");
+            for bad in ["-0.01", "inf", "nan"] {
+                let e = Config::parse(&format!("[slam.extra]\n{key} = {bad}\n"), "x").unwrap_err();
+                assert!(e.msg.contains(&format!("slam.extra.{key}")), "{e}");
+            }
         }
         let e = Config::parse("[runtime]\nmode = \"fast\"\n", "x.toml").unwrap_err();
         assert!(e.to_string().contains("x.toml:2"), "{e}");

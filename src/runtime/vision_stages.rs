@@ -493,6 +493,7 @@ impl Stage for SlamStage {
             &format!("slam.{n}.cabin_rotation_factors"),
             s.cabin_rotation_factors,
         );
+        stats.count(&format!("slam.{n}.distance_factors"), s.distance_factors);
         stats.count(&format!("slam.{n}.keyframes"), s.keyframes);
         stats.count(
             &format!("slam.{n}.self_check_failures"),

@@ -52,6 +52,9 @@ pub struct SlamBranch {
     pub(super) mapper: LocalMapper,
     pub(super) self_check: SelfCheck,
     pub(super) speed: SpeedLog,
+    /// The car's speed in map units a second at the tracked frames where it was steady
+    /// (`speed_distance_prior_rel`, a map without a metric scale; `speed_prior`).
+    pub(super) map_speed: SpeedLog,
     /// The cabin branch's rotations (world branch; `cabin_rotation_prior`).
     pub(super) cabin: super::cabin_rotation_prior::CabinRotations,
     pub(super) stats: BranchStats,
@@ -211,6 +214,7 @@ impl SlamBranch {
             mapper: LocalMapper::default(),
             self_check: SelfCheck::new(context, cfg.self_check.clone()),
             speed: SpeedLog::default(),
+            map_speed: SpeedLog::default(),
             cabin: Default::default(),
             stats: BranchStats::default(),
             scratch: Default::default(),
@@ -271,6 +275,8 @@ impl SlamBranch {
         super::distance_prior::DistancePriorConfig {
             rel_sigma: self.cfg.can_distance_rel_sigma,
             abs_sigma_m: self.cfg.can_distance_abs_sigma_m,
+            min_dist: super::distance_prior::MIN_PAIR_DIST_M,
+            within_samples: false,
         }
     }
 
@@ -288,7 +294,18 @@ impl SlamBranch {
             distance_prior: (self.cfg.can_distance_prior
                 && self.metric
                 && self.cfg.metric_scale == MetricScale::CanSpeed)
-                .then(|| self.can_distance_config()),
+                .then(|| self.can_distance_config())
+                .or_else(|| {
+                    let rel = self.cfg.speed_distance_prior_rel;
+                    (rel > 0.0 && !self.metric).then_some(
+                        super::distance_prior::DistancePriorConfig {
+                            rel_sigma: rel,
+                            abs_sigma_m: super::speed_prior::ABS_SIGMA,
+                            min_dist: super::speed_prior::ABS_SIGMA,
+                            within_samples: true,
+                        },
+                    )
+                }),
             cabin_rotation_prior_rad: (self.cfg.cabin_rotation_prior_deg > 0.0)
                 .then(|| self.cfg.cabin_rotation_prior_deg.to_radians()),
         }
@@ -312,6 +329,7 @@ impl SlamBranch {
         self.velocity = None;
         self.car.clear();
         self.centres.clear();
+        self.map_speed.clear();
         self.ref_kf = None;
         self.lost_since_ns = None;
         self.self_check

@@ -89,6 +89,11 @@ pub struct BranchConfig {
     /// (ORB-SLAM has none; the world: see `for_context`; a head keeps no steady speed, so
     /// the cabin keeps it off). A metric map from CAN has the CAN step factor instead.
     pub speed_tracking_prior_rel: f64,
+    /// Relative σ of the steady-speed distance factors in the local BA while the map has no
+    /// metric scale: consecutive keyframes are as far apart as the car's steady speed
+    /// (measured from the tracked frames, only where it held steady) says (`speed_prior`,
+    /// `distance_prior`). 0 = off (ORB-SLAM has none; the world: see `for_context`).
+    pub speed_distance_prior_rel: f64,
     /// Before the map exists, track the camera's rotation from the initialisation's
     /// reference frame and report it (state `RotationOnly`, centre held at the reference's;
     /// `rotation_only`). Off by default (ORB-SLAM has none); on for the cabin (see
@@ -229,6 +234,7 @@ impl Default for BranchConfig {
             cabin_rotation_prior_deg: 0.0,
             cabin_tracking_prior_deg: 0.0,
             speed_tracking_prior_rel: 0.0,
+            speed_distance_prior_rel: 0.0,
             rotation_only_before_init: false,
             min_inliers: 30,
             min_inliers_after_reloc: 50,
@@ -591,6 +597,35 @@ impl BranchConfig {
         /// highways at 0.99 / 0.65 / 0.60 / 0.80 / 0.82 %, so single figures move by ±0.3 % with
         /// small changes; every form bettered the five highways' mean, 1.64 % → 0.77–1.29 %.
         const EXTRA_SPEED_TRACKING_PRIOR_REL: f64 = 0.02;
+        /// World branch: the steady-speed distance factors between consecutive keyframes in
+        /// the local BA while the map has no metric scale (`speed_distance_prior_rel`, σ 2 %;
+        /// `speed_prior`: only where each third of the second's window held the window's
+        /// speed within 2 % and its direction within 2°, the speed carried to the window's end
+        /// with its acceleration, none past the last steady frame). Measured in session 26 on
+        /// the 15 480² drives of seeds 1–5, default config (before → after): world ATE mean
+        /// 0.51 → 0.33 %, median 0.34 → 0.38 %, worst 1.34 → 0.55 %, ≤ 0.5 % on 10 → 11; the
+        /// highways (1 124–1 309 factors each) 1.34 / 0.99 / 1.15 / 0.95 / 1.06 → 0.39 / 0.52 /
+        /// 0.55 / 0.54 / 0.54 %; the urban drives identical but seed 1's, 0.34 → 0.43 % (81
+        /// factors; seeds 2, 3 and 5 none); the garages (59–299) 0.13 / 0.12 / 0.13 / 0.08 /
+        /// 0.10 → 0.16 / 0.14 / 0.12 / 0.16 / 0.08 %; marker error mean 4.88 → 4.37 px; online
+        /// ATE mean 0.50 → 0.32 %. The 12 unseen drives of seeds 9–12: ATE mean 0.66 → 0.36 %,
+        /// median 0.26 → 0.23 %, worst 1.85 → 0.85 %, ≤ 0.5 % on 7 → 8, the highways 1.85 /
+        /// 1.67 / 1.13 / 1.36 → 0.85 / 0.76 / 0.23 / 0.51 %, the urban drives identical, the
+        /// garages mean 0.14 → 0.16 %, marker error mean 4.97 → 4.27 px. The 40 s highway: ATE
+        /// 9.1 → 10.0 %, no self-check failure either way; its unit still shrinks (to a 17th in
+        /// 39 s): a speed measured in map units follows the map's unit, so only a metric scale
+        /// stops that drift. Measured and not kept (seeds 1–5): on every pair, no gate (session
+        /// 24) the urban drives 1.8–4.4 %; a 5 % gate, the speed stamped at the window's middle
+        /// and held up to 1 s past it: mean 0.46 %, worst 0.70 %, ≤ 0.5 % on 12, but the garages
+        /// 0.43–0.50 % (its lag on a car whose speed swings 1.2–3 m/s); the same, none past the
+        /// last steady sample: the highways 0.72–1.24 % (the newest keyframe's pair, where the
+        /// factor matters, got none); a 5 % gate, carried to the end and held up to 1 s: 0.55 /
+        /// 0.48 / 1.12 %, 9 of 15; carried, none past it: 0.37 / 0.34 / 0.94 %, 12 of 15, the
+        /// garages 0.13–0.42 %; a 3 % gate: 0.42 / 0.38 / 1.00 %, 12; σ 1 % with the 2 % gate:
+        /// 0.34 / 0.33 / 0.63 %, 12, a garage at 0.52 %. I kept the 2 % gate and σ 2 % for the
+        /// best worst drive (none of the 27 worse by more than 0.1 %) and the tracking factor's
+        /// σ.
+        const EXTRA_SPEED_DISTANCE_PRIOR_REL: f64 = 0.02;
         let base = BranchConfig {
             init_min_parallax_deg: INIT_PARALLAX_DEG,
             init_try_other_model: true,
@@ -617,6 +652,7 @@ impl BranchConfig {
                 cabin_rotation_prior_deg: EXTRA_CABIN_ROTATION_PRIOR_DEG,
                 cabin_tracking_prior_deg: EXTRA_CABIN_TRACKING_PRIOR_DEG,
                 speed_tracking_prior_rel: EXTRA_SPEED_TRACKING_PRIOR_REL,
+                speed_distance_prior_rel: EXTRA_SPEED_DISTANCE_PRIOR_REL,
                 triangulation_min_parallax_deg: EXTRA_TRIANGULATION_MIN_PARALLAX_DEG,
                 ..base
             },
@@ -650,6 +686,9 @@ pub struct BranchStats {
     pub keyframes: u64,
     /// Cabin rotation factors added to the local BAs (`cabin_rotation_prior_deg`).
     pub cabin_rotation_factors: u64,
+    /// Keyframe distance factors added to the local BAs (CAN `can_distance_prior`, or the
+    /// steady speed `speed_distance_prior_rel`).
+    pub distance_factors: u64,
     /// Self-check failures (checks, not frames).
     pub self_check_failures: u64,
     /// Maps rescaled to metres by the ArUco marker (`metric_scale = "aruco"`).

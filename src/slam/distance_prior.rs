@@ -22,7 +22,7 @@ use nalgebra::{Isometry3, Vector3, Vector6};
 const MAX_PAIR_DT_S: f64 = 1.5;
 /// Pairs whose CAN distance is below this (m) get no factor (a car standing still: the
 /// distance carries no scale and the direction `u` is undefined).
-const MIN_PAIR_DIST_M: f64 = 0.1;
+pub const MIN_PAIR_DIST_M: f64 = 0.1;
 
 /// One distance factor between poses `a` and `b` of a BA problem.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -44,6 +44,11 @@ pub struct DistancePriorConfig {
     pub rel_sigma: f64,
     /// Absolute σ of a distance, metres.
     pub abs_sigma_m: f64,
+    /// Keyframe pairs nearer than this get no local-BA factor (a car standing still: the
+    /// distance carries no scale and the direction `u` is undefined); map units.
+    pub min_dist: f64,
+    /// Only pairs within the speed samples' span (no speed held past the last sample).
+    pub within_samples: bool,
 }
 
 /// The factor's form in pose-only tracking (`BranchConfig::can_tracking_prior`): the step
@@ -131,8 +136,8 @@ pub fn centre(tcw: &Isometry3<f64>) -> Vector3<f64> {
 }
 
 /// Adds the factors of a local BA: consecutive keyframes (by time) among its cameras, not
-/// both fixed, at most `MAX_PAIR_DT_S` apart, with a CAN distance of at least
-/// `MIN_PAIR_DIST_M`. Returns how many were added.
+/// both fixed, at most `MAX_PAIR_DT_S` apart, with a distance from `speed` of at least
+/// `cfg.min_dist`. Returns how many were added.
 pub fn add_distance_priors(
     ba: &mut LocalBa,
     map: &Map,
@@ -141,10 +146,15 @@ pub fn add_distance_priors(
 ) -> usize {
     let mut n = 0;
     for (ta, a, tb, b) in ba.consecutive_pairs(map, MAX_PAIR_DT_S) {
-        let Some(d) = speed.distance(ta, tb) else {
+        let d = if cfg.within_samples {
+            speed.distance_within(ta, tb)
+        } else {
+            speed.distance(ta, tb)
+        };
+        let Some(d) = d else {
             continue;
         };
-        if d.is_nan() || d < MIN_PAIR_DIST_M {
+        if d.is_nan() || d < cfg.min_dist {
             continue;
         }
         ba.prob.dist.push(DistObs {
@@ -193,6 +203,8 @@ mod tests {
         let cfg = DistancePriorConfig {
             rel_sigma: 0.05,
             abs_sigma_m: 0.05,
+            min_dist: MIN_PAIR_DIST_M,
+            within_samples: false,
         };
         let prior =
             CentrePrior::new(centre(&poses[1]), Vector3::new(0.2, -0.1, 1.0), o.d, &cfg).unwrap();

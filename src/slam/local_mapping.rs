@@ -80,6 +80,8 @@ pub struct LocalMapper {
     pub fused: u64,
     /// Cabin rotation factors added to local BAs so far (`cabin_rotation_prior`).
     pub cabin_rotation_factors: u64,
+    /// Distance factors (CAN or steady speed) added to local BAs so far (`distance_prior`).
+    pub distance_factors: u64,
     /// Points created so far.
     pub created: u64,
     /// Points culled so far.
@@ -170,7 +172,8 @@ impl LocalMapper {
         let ba = if cfg.bundle_adjust {
             build_local_ba(map, kf, cfg.local_window, pyramid).map(|mut ba| {
                 if let Some(dp) = &cfg.distance_prior {
-                    super::distance_prior::add_distance_priors(&mut ba, map, speed, dp);
+                    self.distance_factors +=
+                        super::distance_prior::add_distance_priors(&mut ba, map, speed, dp) as u64;
                 }
                 if let Some(sigma) = cfg.cabin_rotation_prior_rad {
                     self.cabin_rotation_factors +=

@@ -734,6 +734,8 @@ mod tests {
         let cfg = DistancePriorConfig {
             rel_sigma: 0.05,
             abs_sigma_m: 0.05,
+            min_dist: 0.1,
+            within_samples: false,
         };
         // The motion model's direction, a little off the true one.
         let prior = CentrePrior::new(Vector3::zeros(), Vector3::new(0.02, 0.0, 1.0), 1.0, &cfg)

@@ -125,6 +125,15 @@ impl SpeedLog {
         Some(d)
     }
 
+    /// [`SpeedLog::distance`] between `t0` and `t1` when a sample at or after `t1` exists:
+    /// no speed is held past the last sample (a speed measured late).
+    pub fn distance_within(&self, t0: i64, t1: i64) -> Option<f64> {
+        if self.samples.back()?.0 < t1 {
+            return None;
+        }
+        self.distance(t0, t1)
+    }
+
     /// Whether any sample was received.
     pub fn is_empty(&self) -> bool {
         self.samples.is_empty()
@@ -378,6 +387,10 @@ mod tests {
         // CAN gone after 1 s: its last speed is held at most SPEED_MAX_HOLD_S.
         assert!(log.distance(1_500_000_000, 2_500_000_000).is_none());
         assert!(log.distance(0, 500_000_000).is_some());
+        // Within the samples only: nothing held past the last sample's time.
+        assert_eq!(log.distance_within(0, 1_000_000_000), Some(10.0));
+        assert_eq!(log.distance_within(0, 1_000_000_001), None);
+        assert!(log.distance(0, 1_000_000_001).is_some());
         let _ = Vector3::<f64>::zeros();
     }
 }

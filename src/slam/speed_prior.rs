@@ -27,6 +27,19 @@
 //! 40 % in 12 frames; over a second, 15 %. σ is `rel · d + ABS_SIGMA` for a step `d`: the
 //! absolute part keeps a car standing still (a step of the head's fraction of a millimetre)
 //! from being held to zero.
+//!
+//! The local BA's keyframes get the same speed (`[slam.extra] speed_distance_prior_rel`):
+//! the distance between consecutive keyframes is held to the speed integrated between
+//! them, as the CAN distance factors do on a metric map (`distance_prior`), but only where
+//! the car kept a steady speed ([`RecentCentres::steady_speed`]): each third of the
+//! second's window moved at the window's speed within 2 % and along its chord within 2°,
+//! and the speed is carried to the window's end with the acceleration between its first
+//! and last thirds. A pair whose later keyframe comes after the last steady frame gets no
+//! factor (no speed held past it), nor one with more than a second between steady frames
+//! (`SpeedLog::distance_within`). The tracking factor alone left the local BA shrinking the highway
+//! maps' unit by 1.5–3 % a second; on every keyframe pair these factors would hold it, but
+//! a stop, a pull-away or a slow car under a turning head is no steady speed at keyframe
+//! spacing: the gate keeps them to the highways' steady stretches (`for_context`).
 
 use nalgebra::Vector3;
 use std::collections::VecDeque;
@@ -92,6 +105,72 @@ impl RecentCentres {
     }
 }
 
+/// Parts of the speed window whose speeds and directions must agree for a steady sample.
+pub const STEADY_PARTS: usize = 3;
+
+/// When the car's speed counts as steady over the window (`RecentCentres::steady_speed`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SteadyGate {
+    /// Largest relative difference of a part's speed from the window's.
+    pub rel: f64,
+    /// Largest angle (rad) between a part's chord and the window's.
+    pub dir_rad: f64,
+}
+
+impl Default for SteadyGate {
+    /// 2 % and 2° (measured in session 26, `BranchConfig::for_context`).
+    fn default() -> Self {
+        SteadyGate {
+            rel: 0.02,
+            dir_rad: 2f64.to_radians(),
+        }
+    }
+}
+
+impl RecentCentres {
+    /// The car's speed at the sample of `t_last_ns` (map units a second), when each of the
+    /// window's [`STEADY_PARTS`] parts moved at the window's speed ([`RecentCentres::speed`])
+    /// and in its direction within `gate`; `None` otherwise (braking, pulling away, standing
+    /// still, or the head's motion dominating a slow car's). The window's speed belongs to
+    /// its middle; it is carried to its end with the acceleration between its first and last
+    /// parts, so that it does not lag a car that speeds up or slows down within the gate.
+    pub fn steady_speed(&self, t_last_ns: i64, map: u32, gate: &SteadyGate) -> Option<f64> {
+        let v = self.speed(t_last_ns, map)?;
+        let first = self.samples.front()?;
+        let last = self.samples.back()?;
+        let chord = last.centre - first.centre;
+        let n = chord.norm();
+        if !(n > 0.0 && v > 0.0) {
+            return None;
+        }
+        let u = chord / n;
+        let cos_max = gate.dir_rad.cos();
+        let step = SPEED_FRAMES / STEADY_PARTS;
+        // Each part's (middle time, s; speed).
+        let mut parts = [(0.0, 0.0); STEADY_PARTS];
+        for (k, part) in parts.iter_mut().enumerate() {
+            let a = self.samples.get(k * step)?;
+            let b = self.samples.get((k + 1) * step)?;
+            let dt = (b.t_ns - a.t_ns) as f64 / 1e9;
+            let d = b.centre - a.centre;
+            let dn = d.norm();
+            if !(dt > 0.0 && dn > 0.0) {
+                return None;
+            }
+            let vk = dn / dt;
+            if !((vk - v).abs() <= gate.rel * v && d.dot(&u) / dn >= cos_max) {
+                return None;
+            }
+            *part = ((a.t_ns + (b.t_ns - a.t_ns) / 2) as f64 / 1e9, vk);
+        }
+        let (p0, p1) = (parts[0], parts[STEADY_PARTS - 1]);
+        let accel = (p1.1 - p0.1) / (p1.0 - p0.0);
+        let t_mid = first.t_ns + (last.t_ns - first.t_ns) / 2;
+        let v_now = v + accel * (last.t_ns - t_mid) as f64 / 1e9;
+        (v_now > 0.0).then_some(v_now)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -153,5 +232,49 @@ mod tests {
         let mut c = drive(40, 1);
         c.push(10 * FRAME_NS, 1, Vector3::zeros());
         assert_eq!(c.speed(10 * FRAME_NS, 1), None);
+    }
+
+    /// A car along x whose distance at time `t` (s) is `x(t)`, with a sideways offset
+    /// `y(t)`, sampled at 30 FPS for `n` frames.
+    fn path(n: usize, x: impl Fn(f64) -> f64, y: impl Fn(f64) -> f64) -> RecentCentres {
+        let mut c = RecentCentres::default();
+        for k in 0..n {
+            let t = k as f64 * FRAME_NS as f64 / 1e9;
+            c.push(k as i64 * FRAME_NS, 1, Vector3::new(x(t), y(t), 0.0));
+        }
+        c
+    }
+
+    #[test]
+    fn a_steady_speed_is_carried_to_the_last_frame_and_given_only_while_steady() {
+        let gate = SteadyGate {
+            rel: 0.05,
+            dir_rad: 2f64.to_radians(),
+        };
+        let last = 39 * FRAME_NS;
+        let v = drive(40, 1)
+            .steady_speed(last, 1, &gate)
+            .expect("a steady car");
+        assert!((v - 0.6).abs() < 2e-3, "{v}");
+        // Braking at 0.2 units/s², from 1 unit/s: the first and last thirds (frames 9–19 and
+        // 29–39) are 8 % off the window's speed, more than the gate's 5 %.
+        let braking = path(40, |t| t - 0.1 * t * t, |_| 0.0);
+        assert!(braking.speed(last, 1).is_some());
+        assert_eq!(braking.steady_speed(last, 1, &gate), None, "braking");
+        // A gate of 10 % lets it pass, with the speed at frame 39 (1.3 s), not the window's
+        // mean (0.84 at its middle).
+        let loose = SteadyGate { rel: 0.1, ..gate };
+        let v = braking.steady_speed(last, 1, &loose).expect("within 10 %");
+        assert!((v - (1.0 - 0.2 * 1.3)).abs() < 1e-6, "{v}");
+        // A slow car (0.3 units/s) under a head swaying 3 cm sideways each way, about a
+        // second a sway: the first third's chord is 25° off the window's.
+        let swaying = path(40, |t| 0.3 * t, |t| 0.03 * (6.0 * t).sin());
+        assert_eq!(swaying.steady_speed(last, 1, &gate), None, "head sway");
+        // The same sway on a car at 10 units/s: within 1°.
+        let fast = path(40, |t| 10.0 * t, |t| 0.03 * (6.0 * t).sin());
+        assert!(fast.steady_speed(last, 1, &gate).is_some());
+        // A car standing still gives no speed.
+        let still = path(40, |_| 0.0, |_| 0.0);
+        assert_eq!(still.steady_speed(last, 1, &gate), None);
     }
 }

@@ -308,6 +308,8 @@ impl SlamBranch {
         let cfg = super::distance_prior::DistancePriorConfig {
             rel_sigma: rel,
             abs_sigma_m: super::speed_prior::ABS_SIGMA,
+            min_dist: 0.0,
+            within_samples: false,
         };
         self.step_prior(v, d, &cfg)
     }
@@ -482,9 +484,18 @@ impl SlamBranch {
     /// After a good pose: velocity, keyframe decision, local mapping, the car's orientation.
     pub(super) fn after_tracking(&mut self) {
         self.after_tracking_map();
-        if self.cfg.speed_tracking_prior_rel > 0.0 {
+        if self.cfg.speed_tracking_prior_rel > 0.0 || self.cfg.speed_distance_prior_rel > 0.0 {
             self.centres
                 .push(self.cur.t_ns, self.map.id, centre(&self.cur.tcw));
+        }
+        if self.cfg.speed_distance_prior_rel > 0.0 && !self.metric {
+            if let Some(v) = self.centres.steady_speed(
+                self.cur.t_ns,
+                self.map.id,
+                &super::speed_prior::SteadyGate::default(),
+            ) {
+                self.map_speed.push(self.cur.t_ns, v);
+            }
         }
         if self.cfg.cabin_tracking_prior_deg > 0.0 {
             match self.cabin.at(self.cur.t_ns) {
@@ -525,7 +536,11 @@ impl SlamBranch {
                     &self.camera,
                     &self.pyramid,
                     &cfg,
-                    &self.speed,
+                    if self.metric {
+                        &self.speed
+                    } else {
+                        &self.map_speed
+                    },
                     &self.cabin,
                     true,
                 ),
@@ -536,13 +551,18 @@ impl SlamBranch {
                         &self.camera,
                         &self.pyramid,
                         &cfg,
-                        &self.speed,
+                        if self.metric {
+                            &self.speed
+                        } else {
+                            &self.map_speed
+                        },
                         &self.cabin,
                     );
                     None
                 }
             };
             self.stats.cabin_rotation_factors = self.mapper.cabin_rotation_factors;
+            self.stats.distance_factors = self.mapper.distance_factors;
             let mut left = None;
             if let (Some(job), Some(th)) = (job, self.mapping_thread.as_mut()) {
                 let frame = self.frame_index;

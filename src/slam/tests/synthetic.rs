@@ -1203,6 +1203,73 @@ fn a_steady_speed_holds_the_step_that_far_scenery_leaves_loose_without_a_metric_
     assert!(held < 0.6 * loose, "with: {held}, without: {loose}");
 }
 
+/// The world branch without a metric scale driving straight down a long corridor, 0.2 m a
+/// frame for 180 frames (the head's sway 5 cm each way), frame `k` stamped `t_ns(k)`, with
+/// `speed_distance_prior_rel = rel` (the tracking factor off, to see these alone): the
+/// distance factors its local BAs held, and its frames tracked.
+fn corridor_distance_factors(t_ns: fn(usize) -> i64, rel: f64) -> (u64, u64) {
+    let cam = camera();
+    let sc = scene_with(5000, 21, |r| {
+        Vector3::new(
+            r.range(-12.0, 12.0),
+            r.range(-4.0, 3.0),
+            r.range(-5.0, 80.0),
+        )
+    });
+    let mut rng = Rng::new(9);
+    let cfg = BranchConfig {
+        speed_distance_prior_rel: rel,
+        ..BranchConfig::default()
+    };
+    // The unwrap: the config is valid; a failure fails the test.
+    let mut b = SlamBranch::new("extra", Context::Extra, cam.clone(), cfg).unwrap();
+    let gray = opencv::core::Mat::default();
+    let (mut f, mut out) = (Features::default(), TrackOutput::default());
+    for k in 0..180 {
+        let sway = 0.05 * (k as f64 / 30.0 * 1.3).sin();
+        let pose = Isometry3::from_parts(
+            Translation3::new(sway, 0.0, 0.2 * k as f64),
+            gt_pose(k).rotation,
+        );
+        render(&sc, &cam, &pose, &mut rng, &mut f);
+        // The unwrap: tracking a rendered frame returns no error; one fails the test.
+        b.track(t_ns(k), &gray, &f, &mut out).unwrap();
+    }
+    assert!(!b.is_metric());
+    (b.stats().distance_factors, b.stats().ok)
+}
+
+/// A car at a steady 6 m/s: a frame every 1/30 s.
+fn steady_time(k: usize) -> i64 {
+    k as i64 * 33_333_333
+}
+
+/// The same frames from a car braking at 0.5 m/s² from 6 m/s: frame `k` (0.2·k m along)
+/// is reached at `t = (6 − √(36 − 0.2·k)) / 0.5` s (at 2.5 m/s by frame 149).
+fn braking_time(k: usize) -> i64 {
+    ((6.0 - (36.0 - 0.2 * k as f64).sqrt()) / 0.5 * 1e9) as i64
+}
+
+#[test]
+fn steady_speed_distance_factors_enter_the_local_ba_only_while_the_speed_holds() {
+    let rel = BranchConfig::for_context(Context::Extra).speed_distance_prior_rel;
+    let (steady, ok_steady) = corridor_distance_factors(steady_time, rel);
+    let (braking, ok_braking) = corridor_distance_factors(braking_time, rel);
+    let (off, _) = corridor_distance_factors(steady_time, 0.0);
+    eprintln!("distance factors: steady {steady}, braking {braking}, off {off}");
+    assert!(
+        ok_steady >= 160 && ok_braking >= 160,
+        "{ok_steady} / {ok_braking} frames tracked"
+    );
+    // Measured: 7. Few: this map's unit drifts 6–9 % a second (the window's first third
+    // 3–8 % faster than the window), so few windows pass the gate even at a steady speed.
+    assert!(steady >= 5, "{steady} distance factors at a steady speed");
+    // Braking, the first and last thirds of a second's window are 3–37 % off its speed: no
+    // steady speed.
+    assert_eq!(braking, 0, "distance factors while braking");
+    assert_eq!(off, 0, "distance factors with speed_distance_prior_rel = 0");
+}
+
 /// The world branch (no metric scale) on the corridor for 8 s, CAN at the camera's 3 m/s
 /// for the first 3 s and then at 300 m/s (a branch whose motion stops agreeing with the
 /// car's, as when it follows the wrong context): the branch's stats.

@@ -622,7 +622,10 @@ impl BranchConfig {
         /// factor matters, got none); a 5 % gate, carried to the end and held up to 1 s: 0.55 /
         /// 0.48 / 1.12 %, 9 of 15; carried, none past it: 0.37 / 0.34 / 0.94 %, 12 of 15, the
         /// garages 0.13–0.42 %; a 3 % gate: 0.42 / 0.38 / 1.00 %, 12; σ 1 % with the 2 % gate:
-        /// 0.34 / 0.33 / 0.63 %, 12, a garage at 0.52 %. I kept the 2 % gate and σ 2 % for the
+        /// 0.34 / 0.33 / 0.63 %, 12, a garage at 0.52 %; a gate on the speed's linearity
+        /// instead (the middle third within 1 % of the mean of the first and last, at most
+        /// 20 % of change): 0.58 / 0.36 / 1.57 %, 10 (fewer factors on the highways, more on
+        /// the garages). I kept the 2 % gate and σ 2 % for the
         /// best worst drive (none of the 27 worse by more than 0.1 %) and the tracking factor's
         /// σ.
         const EXTRA_SPEED_DISTANCE_PRIOR_REL: f64 = 0.02;

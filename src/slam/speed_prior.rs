@@ -36,10 +36,12 @@
 //! and the speed is carried to the window's end with the acceleration between its first
 //! and last thirds. A pair whose later keyframe comes after the last steady frame gets no
 //! factor (no speed held past it), nor one with more than a second between steady frames
-//! (`SpeedLog::distance_within`). The tracking factor alone left the local BA shrinking the highway
-//! maps' unit by 1.5–3 % a second; on every keyframe pair these factors would hold it, but
-//! a stop, a pull-away or a slow car under a turning head is no steady speed at keyframe
-//! spacing: the gate keeps them to the highways' steady stretches (`for_context`).
+//! (`SpeedLog::distance_within`). The tracking factor alone left the local BA shrinking
+//! the highway maps' unit by 1.5–3 % a second; on every keyframe pair these factors would
+//! hold it, but a stop, a pull-away or a slow car under a turning head is no steady speed
+//! at keyframe spacing: the gate keeps them to the highways' steady stretches
+//! (`BranchConfig::for_context`). The speed is measured in map units, so the factors hold
+//! the unit of a second ago: a drift that tracking shares goes through them.
 
 use nalgebra::Vector3;
 use std::collections::VecDeque;

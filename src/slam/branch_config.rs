@@ -625,9 +625,8 @@ impl BranchConfig {
         /// 0.34 / 0.33 / 0.63 %, 12, a garage at 0.52 %; a gate on the speed's linearity
         /// instead (the middle third within 1 % of the mean of the first and last, at most
         /// 20 % of change): 0.58 / 0.36 / 1.57 %, 10 (fewer factors on the highways, more on
-        /// the garages). I kept the 2 % gate and σ 2 % for the
-        /// best worst drive (none of the 27 worse by more than 0.1 %) and the tracking factor's
-        /// σ.
+        /// the garages). I kept the 2 % gate and σ 2 % for the best worst drive (none of the 27
+        /// worse by more than 0.1 %) and the tracking factor's σ.
         const EXTRA_SPEED_DISTANCE_PRIOR_REL: f64 = 0.02;
         let base = BranchConfig {
             init_min_parallax_deg: INIT_PARALLAX_DEG,

@@ -611,9 +611,11 @@ impl BranchConfig {
         /// ATE mean 0.50 → 0.32 %. The 12 unseen drives of seeds 9–12: ATE mean 0.66 → 0.36 %,
         /// median 0.26 → 0.23 %, worst 1.85 → 0.85 %, ≤ 0.5 % on 7 → 8, the highways 1.85 /
         /// 1.67 / 1.13 / 1.36 → 0.85 / 0.76 / 0.23 / 0.51 %, the urban drives identical, the
-        /// garages mean 0.14 → 0.16 %, marker error mean 4.97 → 4.27 px. The 40 s highway: ATE
-        /// 9.1 → 10.0 %, no self-check failure either way; its unit still shrinks (to a 17th in
-        /// 39 s): a speed measured in map units follows the map's unit, so only a metric scale
+        /// garages mean 0.14 → 0.16 %, marker error mean 4.97 → 4.27 px. 1408², seed 1 (urban /
+        /// highway / garage): ATE 0.17 / 0.17 / 0.04 → 0.17 / 0.10 / 0.04 %, marker error 1.41
+        /// / 0.82 / 0.45 → 1.41 / 0.78 / 0.33 px (the urban drive got no factor). The 40 s
+        /// highway: ATE 9.1 → 10.0 %, no self-check failure either way; its unit still shrinks
+        /// (to a 17th in 39 s): a speed measured in map units follows the map's unit, so only a metric scale
         /// stops that drift. Measured and not kept (seeds 1–5): on every pair, no gate (session
         /// 24) the urban drives 1.8–4.4 %; a 5 % gate, the speed stamped at the window's middle
         /// and held up to 1 s past it: mean 0.46 %, worst 0.70 %, ≤ 0.5 % on 12, but the garages

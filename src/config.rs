@@ -461,29 +461,15 @@ impl Config {
                     "slam.{name}.keyframe_min_baseline_ratio = {k} must be ≥ 0"
                 ));
             }
-            let c = b.cabin_rotation_prior_deg;
-            if !(c.is_finite() && c >= 0.0) {
-                return Err(format!(
-                    "slam.{name}.cabin_rotation_prior_deg = {c} must be ≥ 0 (0 = off)"
-                ));
-            }
-            let c = b.cabin_tracking_prior_deg;
-            if !(c.is_finite() && c >= 0.0) {
-                return Err(format!(
-                    "slam.{name}.cabin_tracking_prior_deg = {c} must be ≥ 0 (0 = off)"
-                ));
-            }
-            let r = b.speed_tracking_prior_rel;
-            if !(r.is_finite() && r >= 0.0) {
-                return Err(format!(
-                    "slam.{name}.speed_tracking_prior_rel = {r} must be ≥ 0 (0 = off)"
-                ));
-            }
-            let r = b.speed_distance_prior_rel;
-            if !(r.is_finite() && r >= 0.0) {
-                return Err(format!(
-                    "slam.{name}.speed_distance_prior_rel = {r} must be ≥ 0 (0 = off)"
-                ));
+            for (key, v) in [
+                ("cabin_rotation_prior_deg", b.cabin_rotation_prior_deg),
+                ("cabin_tracking_prior_deg", b.cabin_tracking_prior_deg),
+                ("speed_tracking_prior_rel", b.speed_tracking_prior_rel),
+                ("speed_distance_prior_rel", b.speed_distance_prior_rel),
+            ] {
+                if !(v.is_finite() && v >= 0.0) {
+                    return Err(format!("slam.{name}.{key} = {v} must be ≥ 0 (0 = off)"));
+                }
             }
             let m = b.init_max_heading_deg;
             if !(m.is_finite() && (0.0..=90.0).contains(&m)) {

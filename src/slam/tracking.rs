@@ -528,6 +528,12 @@ impl SlamBranch {
             self.stats.keyframes += 1;
             self.last_kf_frame = self.frame_index;
             let cfg = self.local_mapping_config();
+            // The speeds of `cfg.distance_prior`: CAN's on a metric map, else the steady ones.
+            let speed = if self.metric {
+                &self.speed
+            } else {
+                &self.map_speed
+            };
             self.ref_kf = Some(kf);
             let job = match self.mapping_thread.as_ref() {
                 Some(_) => self.mapper.process_front(
@@ -536,11 +542,7 @@ impl SlamBranch {
                     &self.camera,
                     &self.pyramid,
                     &cfg,
-                    if self.metric {
-                        &self.speed
-                    } else {
-                        &self.map_speed
-                    },
+                    speed,
                     &self.cabin,
                     true,
                 ),
@@ -551,11 +553,7 @@ impl SlamBranch {
                         &self.camera,
                         &self.pyramid,
                         &cfg,
-                        if self.metric {
-                            &self.speed
-                        } else {
-                            &self.map_speed
-                        },
+                        speed,
                         &self.cabin,
                     );
                     None

@@ -495,7 +495,7 @@ impl SlamBranch {
             self.record_chain(c, kf0, |t| t < t_ref);
         }
         self.final_traj
-            .record(ref_frame.t_ns, &self.map, &ref_frame.tcw, Some(kf0));
+            .record_keyframe(ref_frame.t_ns, &self.map, &ref_frame.tcw, kf0);
         if let Some(c) = chain.as_ref() {
             let (t_ref, t_cur) = (ref_frame.t_ns, self.cur.t_ns);
             self.record_chain(c, kf0, |t| t > t_ref && t < t_cur);

@@ -490,6 +490,16 @@ impl BranchConfig {
         /// 0.36 → 0.38, the seed-7 garage 0.54 → 0.56); default config, seeds 1–5: 0.40 /
         /// 0.41 / 0.54 → 0.37 / 0.38 / 0.49 px, ≤ 0.5 px on 14 → 15 of 15. The observations
         /// held for it: 10 s × 30 FPS × about 420 inliers × 16 bytes, 2 MB at 480².
+        /// Session 27: the map's first keyframe (the BA's fixed gauge, the first frame of
+        /// the marker metric on most drives) is re-solved too, on its own observations as
+        /// they are at the end (`FinalTrajectory::record_keyframe`). Default config: seeds
+        /// 1–5 cabin marker error mean 0.37 px either way, worst 0.49 → 0.48 px (15 of 15
+        /// ≤ 0.5 px either way); 12 unseen drives of seeds 9–12 0.43 → 0.39 px mean, ≤ 0.5
+        /// px on 9 → 10 (the seed-12 highway 0.65 → 0.38 px: its first frame's pose was
+        /// 0.39 px off where the frames after it were 0.07 px; the seed-11 garage 0.62 →
+        /// 0.56 px); no drive worse by more than 0.03 px; the world identical. Re-solving it
+        /// on the points it had at initialisation instead was mixed (9–12: 0.37 px mean,
+        /// 11 of 12; 1–5: 12 of 15, the seed-4 urban 0.41 → 0.59 px).
         const INTRA_FINAL_POSE_REFINEMENT_S: f64 = 10.0;
         /// Cabin branch: a new map continues the last one's frame (`new_map_continues`). The
         /// cabin is one rigid scene, and a head stays within centimetres of where tracking

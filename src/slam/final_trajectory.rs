@@ -16,8 +16,11 @@
 //! with its matches to the map's first keyframe ([`FinalTrajectory::record_observed`]), so
 //! it is re-solved as a 6-DoF pose. A frame is re-solved on whatever of its points survive,
 //! down to [`REFINE_MIN_POINTS`]: culling removes about half of a young map's points, and
-//! those it keeps are the ones later bundle adjustments placed. Measured on the cabin: see
-//! `BranchConfig::final_pose_refinement_s`.
+//! those it keeps are the ones later bundle adjustments placed. The map's first keyframe,
+//! which every bundle adjustment holds fixed as the map's gauge, is re-solved on its own
+//! observations as they are then ([`FinalTrajectory::record_keyframe`]): its pose is the
+//! two-view reconstruction's, while the points it sees move with every later BA. Measured on
+//! the cabin: see `BranchConfig::final_pose_refinement_s`.
 
 use super::frame::{Frame, ScalePyramid};
 use super::map::{KfId, Map, MpId};
@@ -79,6 +82,9 @@ struct Record {
     /// Its observations: `count` of them from the global observation index `first`.
     first: u64,
     count: u32,
+    /// The record is its anchor keyframe's own frame, re-solved on that keyframe's
+    /// observations as they are when it is refined ([`FinalTrajectory::record_keyframe`]).
+    own_kf: bool,
 }
 
 /// One inlier observation of a tracked frame, kept until the frame is refined.
@@ -155,7 +161,22 @@ impl FinalTrajectory {
             online,
             first: self.obs_base + self.obs.len() as u64,
             count: 0,
+            own_kf: false,
         });
+    }
+
+    /// [`FinalTrajectory::record`] of keyframe `kf`'s own frame, to be re-solved (when
+    /// refinement is on) on the keyframe's observations as they are then: for the map's
+    /// first keyframe, which every bundle adjustment holds fixed as the map's gauge, so
+    /// that its pose stays what the two-view reconstruction gave it while the points it
+    /// sees move (and more are added) with every later BA.
+    pub fn record_keyframe(&mut self, t_ns: i64, map: &Map, tcw: &Isometry3<f64>, kf: KfId) {
+        self.record(t_ns, map, tcw, Some(kf));
+        if self.refinement.is_some() {
+            if let Some(r) = self.records.last_mut() {
+                r.own_kf = matches!(r.anchor, Anchor::Keyframe { .. });
+            }
+        }
     }
 
     /// [`FinalTrajectory::record`] of a tracked `frame` with, when refinement is on, its
@@ -227,22 +248,37 @@ impl FinalTrajectory {
             return;
         };
         let r = self.records[i];
-        if r.count == 0 {
+        if r.count == 0 && !r.own_kf {
             return;
         }
         let Some((kf, kf_tcw, mut tcw)) = r.anchor.on_map(map) else {
             return;
         };
-        let start = r.first.saturating_sub(self.obs_base) as usize;
-        let end = (start + r.count as usize).min(self.obs.len());
         self.scratch.clear();
-        for o in self.obs.range(start.min(end)..end) {
-            if let Some(p) = map.points.get(&o.mp) {
-                self.scratch.push(PoseObs {
-                    point: p.pos,
-                    px: Point2::new(o.x as f64, o.y as f64),
-                    inv_sigma2: ref_.pyramid.inv_sigma2(o.octave),
-                });
+        if r.own_kf {
+            let Some(k) = map.keyframes.get(&kf) else {
+                return;
+            };
+            for (mp, kp) in k.points.iter().zip(&k.keypoints) {
+                if let Some(p) = mp.and_then(|mp| map.points.get(&mp)) {
+                    self.scratch.push(PoseObs {
+                        point: p.pos,
+                        px: Point2::new(kp.x as f64, kp.y as f64),
+                        inv_sigma2: ref_.pyramid.inv_sigma2(kp.octave),
+                    });
+                }
+            }
+        } else {
+            let start = r.first.saturating_sub(self.obs_base) as usize;
+            let end = (start + r.count as usize).min(self.obs.len());
+            for o in self.obs.range(start.min(end)..end) {
+                if let Some(p) = map.points.get(&o.mp) {
+                    self.scratch.push(PoseObs {
+                        point: p.pos,
+                        px: Point2::new(o.x as f64, o.y as f64),
+                        inv_sigma2: ref_.pyramid.inv_sigma2(o.octave),
+                    });
+                }
             }
         }
         // Too few points left to re-solve on (however many of its points were culled: the
@@ -455,6 +491,35 @@ mod tests {
         assert!(got.rotation.angle_to(&want.rotation) < 1e-6);
         let kept = plain.trajectory().poses[0];
         assert!(kept.rotation.angle_to(&want.rotation) > 0.4f64.to_radians());
+    }
+
+    #[test]
+    fn the_first_keyframe_is_re_solved_on_its_own_observations_after_the_points_move() {
+        let (mut map, camera, _, ids) = scene(64, &Isometry3::identity());
+        let kf0 = map.keyframes.keys().next().copied().unwrap_or_default();
+        let pyramid = ScalePyramid::new(1.2, 8);
+        let mut refined = FinalTrajectory::default();
+        refined.enable_refinement(&camera, &pyramid, 3.0);
+        refined.record_keyframe(0, &map, &Isometry3::identity(), kf0);
+        let mut plain = FinalTrajectory::default();
+        plain.record(0, &map, &Isometry3::identity(), Some(kf0));
+        // Later bundle adjustments, the keyframe held fixed as the gauge, move every point
+        // it sees by `m`: the pose its observations now give is camera→world `m`.
+        let m = pose(0.03, 0.4f64.to_radians());
+        for id in &ids {
+            if let Some(p) = map.points.get_mut(id) {
+                p.pos = m.transform_vector(&p.pos) + m.translation.vector;
+            }
+        }
+        refined.resolve(&map);
+        plain.resolve(&map);
+        assert_eq!(refined.refined(), 1);
+        let got = refined.trajectory().poses[0];
+        assert!((got.translation.vector - m.translation.vector).norm() < 1e-6);
+        assert!(got.rotation.angle_to(&m.rotation) < 1e-6);
+        // Without it the frame keeps the fixed keyframe's pose.
+        let kept = plain.trajectory().poses[0];
+        assert!(kept.rotation.angle_to(&m.rotation) > 0.3f64.to_radians());
     }
 
     /// The final pose of a frame tracked 1 cm and 0.6° off `truth` when `culled` of its 64

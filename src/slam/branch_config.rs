@@ -285,7 +285,25 @@ impl BranchConfig {
     ///   initialised at frame 8 on a poor homography and was lost at frame 39); below 0.75°
     ///   its first reconstruction can be ill-conditioned (see `EXTRA_INIT_PARALLAX_DEG`).
     pub fn for_context(context: Context) -> Self {
-        /// Initial parallax of the cabin branch, degrees (the world's: below).
+        /// Initial parallax of the cabin branch, degrees (the world's: below). Session 27,
+        /// seeds 1–5 at 480², default config (the cabin's 6-DoF map started after frame 15
+        /// on 5 of the 15 drives, frames 17–25): the head moves 3–6 mm in the first 25
+        /// frames of the slowest drives (seed 5). On the seed-5 highway the ground truth's
+        /// 88th-percentile parallax over the cabin's pixels is 0.33° at frame 15 and 0.55°
+        /// at frame 24, against the detector's noise of 0.12° (RMS epipolar residual,
+        /// 0.5 px). With 0.35° the map started within 15 frames on 15 of 15, but the cabin
+        /// marker error went 0.37 → 2.02 px mean, worst 12.8 px: the seed-1 urban and
+        /// seed-3 highway maps started on noise (2.3 and 1.9 mm of head motion, initial
+        /// motions 106° and 146° off the true ones) and were lost and restarted. With the
+        /// matches aligned on the reference's patch (residual 0.03–0.08°) and the relative
+        /// pose refined by least squares on every inlier (Sampson distance: RANSAC's
+        /// minimal sample leaves a small translation's direction to the noise), the
+        /// motions came within a few degrees of the truth, yet 0.35° still gave 1.25 px
+        /// mean (11 of 15 within 15 frames). At 0.5°, the refined pose alone started later
+        /// (6 of 15: the noise no longer inflates the parallax measured; 0.52 px mean), the
+        /// aligned matches alone 11 of 15, 0.38 px mean, 12 of 15 ≤ 0.5 px (was 15). A map
+        /// started on little parallax stays worse for the whole drive; the cabin's
+        /// rotation-only poses cover the frames before it.
         const INIT_PARALLAX_DEG: f64 = 0.5;
         /// World branch: seconds lost before a new map. Driving forward rarely returns to a
         /// mapped place, so relocalisation seldom succeeds (highway, runtime features: lost

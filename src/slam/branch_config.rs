@@ -517,7 +517,17 @@ impl BranchConfig {
         /// 0.39 px off where the frames after it were 0.07 px; the seed-11 garage 0.62 →
         /// 0.56 px); no drive worse by more than 0.03 px; the world identical. Re-solving it
         /// on the points it had at initialisation instead was mixed (9–12: 0.37 px mean,
-        /// 11 of 12; 1–5: 12 of 15, the seed-4 urban 0.41 → 0.59 px).
+        /// 11 of 12; 1–5: 12 of 15, the seed-4 urban 0.41 → 0.59 px). Then a second pass of
+        /// each re-solve drops the matches beyond the χ² bound of the residuals' own robust
+        /// scale (`final_trajectory::ROBUST_CHI2`): on the seed-10 highway frames 14–44 were
+        /// 1–3.8 px off, each pulled 0.3° along its weak direction by a few matches 2–5 px
+        /// from the ground truth's projection of their points (the rest: median 0.16 px).
+        /// Cabin marker error mean / median / worst: seeds 1–5 0.37 / 0.40 / 0.48 → 0.28 /
+        /// 0.31 / 0.40 px; seeds 6–8 0.32 / 0.27 / 0.55 → 0.25 / 0.19 / 0.54 px (≤ 0.5 px on
+        /// 7 → 8 of 9); seeds 9–12 0.39 / 0.41 / 0.65 → 0.31 / 0.34 / 0.46 px (10 → 12 of
+        /// 12; the seed-10 highway 0.72 → 0.36 px); better or equal on 35 of the 36 drives
+        /// (the seed-11 urban 0.40 → 0.42 px); rotation mean 0.04 → 0.02–0.03°; the world
+        /// identical.
         const INTRA_FINAL_POSE_REFINEMENT_S: f64 = 10.0;
         /// Cabin branch: a new map continues the last one's frame (`new_map_continues`). The
         /// cabin is one rigid scene, and a head stays within centimetres of where tracking

@@ -19,8 +19,10 @@
 //! those it keeps are the ones later bundle adjustments placed. The map's first keyframe,
 //! which every bundle adjustment holds fixed as the map's gauge, is re-solved on its own
 //! observations as they are then ([`FinalTrajectory::record_keyframe`]): its pose is the
-//! two-view reconstruction's, while the points it sees move with every later BA. Measured on
-//! the cabin: see `BranchConfig::final_pose_refinement_s`.
+//! two-view reconstruction's, while the points it sees move with every later BA. Each
+//! re-solve has a second pass on the matches within the χ² bound of its residuals' own
+//! robust scale ([`ROBUST_CHI2`]). Measured on the cabin: see
+//! `BranchConfig::final_pose_refinement_s`.
 
 use super::frame::{Frame, ScalePyramid};
 use super::map::{KfId, Map, MpId};
@@ -33,6 +35,18 @@ use std::collections::VecDeque;
 /// Least surviving map points (and inliers after the re-solve) to refine a frame, as the
 /// tracker's own least inliers (ORB-SLAM: 30).
 const REFINE_MIN_POINTS: usize = 30;
+/// The re-solve's second pass: observations farther from their projection than the χ²
+/// bound (95 %, 2 DoF) of the residuals' own robust scale are dropped and the pose solved
+/// again. The first pass classifies against the detector's σ per pyramid level (1 px at
+/// level 0), but the cabin's matches are patch-aligned to about 0.2 px: a few matches
+/// 2–5 px off (against the ground truth's projection of their final points) stayed
+/// inliers and pulled the pose along its weak direction (a rotation about a point at
+/// the cabin's depth with its matching translation; seed-10 highway, session 27).
+const ROBUST_CHI2: f64 = 5.991;
+/// Least bound of that second pass, pixels (below it a residual is noise at any scale).
+const ROBUST_MIN_PX: f64 = 0.5;
+/// Median of a 2-D Gaussian residual's norm in units of its per-axis σ: √(2 ln 2).
+const MEDIAN_NORM_PER_SIGMA: f64 = 1.177_410_022_515_474_7;
 
 /// Where one tracked frame is anchored.
 #[derive(Clone, Copy, Debug)]
@@ -119,6 +133,8 @@ pub struct FinalTrajectory {
     refinement: Option<Refinement>,
     scratch: Vec<PoseObs>,
     outlier: Vec<bool>,
+    /// Residual norms of the re-solve's inliers (second pass).
+    residuals: Vec<f64>,
     refined: u64,
 }
 
@@ -288,7 +304,21 @@ impl FinalTrajectory {
         }
         self.outlier.clear();
         self.outlier.resize(self.scratch.len(), false);
-        let inliers = optimize_pose(&ref_.camera, &mut tcw, &self.scratch, &mut self.outlier);
+        let mut inliers = optimize_pose(&ref_.camera, &mut tcw, &self.scratch, &mut self.outlier);
+        if inliers >= REFINE_MIN_POINTS
+            && keep_within_robust_scale(
+                &ref_.camera,
+                &tcw,
+                &mut self.scratch,
+                &self.outlier,
+                &mut self.residuals,
+            )
+            && self.scratch.len() >= REFINE_MIN_POINTS
+        {
+            self.outlier.clear();
+            self.outlier.resize(self.scratch.len(), false);
+            inliers = optimize_pose(&ref_.camera, &mut tcw, &self.scratch, &mut self.outlier);
+        }
         let finite = tcw.translation.vector.iter().all(|v| v.is_finite())
             && tcw.rotation.coords.iter().all(|v| v.is_finite());
         if inliers >= REFINE_MIN_POINTS && finite {
@@ -337,6 +367,50 @@ impl FinalTrajectory {
         }
         t
     }
+}
+
+/// Pixel distance of an observation from its point's projection under `tcw`.
+fn residual_px(camera: &Camera, tcw: &Isometry3<f64>, o: &PoseObs) -> Option<f64> {
+    let pc = tcw * nalgebra::Point3::from(o.point);
+    if pc.z <= 0.0 {
+        return None;
+    }
+    camera.project(&pc.coords).map(|px| (px - o.px).norm())
+}
+
+/// Keeps in `obs` the first pass's inliers within the χ² bound of their residuals' robust
+/// scale ([`ROBUST_CHI2`], [`ROBUST_MIN_PX`]); returns whether it dropped any. `residuals`
+/// is scratch.
+fn keep_within_robust_scale(
+    camera: &Camera,
+    tcw: &Isometry3<f64>,
+    obs: &mut Vec<PoseObs>,
+    outlier: &[bool],
+    residuals: &mut Vec<f64>,
+) -> bool {
+    residuals.clear();
+    residuals.extend(
+        obs.iter()
+            .zip(outlier)
+            .filter(|(_, out)| !**out)
+            .filter_map(|(o, _)| residual_px(camera, tcw, o)),
+    );
+    if residuals.is_empty() {
+        return false;
+    }
+    let mid = residuals.len() / 2;
+    let (_, median, _) = residuals.select_nth_unstable_by(mid, f64::total_cmp);
+    let sigma = *median / MEDIAN_NORM_PER_SIGMA;
+    let bound = (ROBUST_CHI2.sqrt() * sigma).max(ROBUST_MIN_PX);
+    let before = obs.len();
+    let mut k = 0;
+    obs.retain(|o| {
+        let keep = !outlier.get(k).copied().unwrap_or(true)
+            && residual_px(camera, tcw, o).is_some_and(|r| r <= bound);
+        k += 1;
+        keep
+    });
+    obs.len() < before
 }
 
 #[cfg(test)]
@@ -491,6 +565,62 @@ mod tests {
         assert!(got.rotation.angle_to(&want.rotation) < 1e-6);
         let kept = plain.trajectory().poses[0];
         assert!(kept.rotation.angle_to(&want.rotation) > 0.4f64.to_radians());
+    }
+
+    #[test]
+    fn a_few_matches_off_by_pixels_are_dropped_by_the_second_pass() {
+        let truth = pose(0.04, 0.05);
+        let (map, camera, mut frame, _) = scene(64, &truth);
+        // Six matches 2 px off in x: within the detector's χ² bound at level 0 (2.45 px),
+        // far beyond the others' (exact) scale.
+        for k in [3usize, 11, 19, 27, 35, 43] {
+            frame.keypoints[k].x += 2.0;
+        }
+        let pyramid = ScalePyramid::new(1.2, 8);
+        let kf = map.keyframes.keys().next().copied();
+        // What the first pass alone gives.
+        let mut obs: Vec<PoseObs> = frame
+            .points
+            .iter()
+            .zip(&frame.keypoints)
+            .filter_map(|(mp, kp)| {
+                Some(PoseObs {
+                    point: map.points.get(&(*mp)?)?.pos,
+                    px: Point2::new(kp.x as f64, kp.y as f64),
+                    inv_sigma2: pyramid.inv_sigma2(kp.octave),
+                })
+            })
+            .collect();
+        let mut first = truth;
+        let mut outlier = vec![false; obs.len()];
+        assert_eq!(optimize_pose(&camera, &mut first, &obs, &mut outlier), 64);
+        let pulled = (first.inverse().translation.vector - truth.inverse().translation.vector)
+            .norm()
+            + first.rotation.angle_to(&truth.rotation);
+        assert!(pulled > 1e-4, "{pulled}");
+        let mut residuals = Vec::new();
+        assert!(keep_within_robust_scale(
+            &camera,
+            &first,
+            &mut obs,
+            &outlier,
+            &mut residuals
+        ));
+        // All six go (and a few exact ones, to f32 rounding, that the pulled pose misfits
+        // by more than 0.5 px).
+        assert!((50..=58).contains(&obs.len()), "{}", obs.len());
+        assert!(obs
+            .iter()
+            .all(|o| residual_px(&camera, &truth, o).is_some_and(|r| r < 1e-3)));
+        // The re-solve drops them and lands on the truth.
+        let mut ft = FinalTrajectory::default();
+        ft.enable_refinement(&camera, &pyramid, 3.0);
+        ft.record_frame(&map, &frame, kf);
+        ft.resolve(&map);
+        let want = truth.inverse();
+        let got = ft.trajectory().poses[0];
+        assert!((got.translation.vector - want.translation.vector).norm() < 1e-6);
+        assert!(got.rotation.angle_to(&want.rotation) < 1e-6);
     }
 
     #[test]

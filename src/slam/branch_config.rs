@@ -527,7 +527,13 @@ impl BranchConfig {
         /// 7 → 8 of 9); seeds 9–12 0.39 / 0.41 / 0.65 → 0.31 / 0.34 / 0.46 px (10 → 12 of
         /// 12; the seed-10 highway 0.72 → 0.36 px); better or equal on 35 of the 36 drives
         /// (the seed-11 urban 0.40 → 0.42 px); rotation mean 0.04 → 0.02–0.03°; the world
-        /// identical.
+        /// identical. 1408², seed 1 (urban / highway / garage): 0.19 / 0.17 / 0.29 → 0.14 /
+        /// 0.16 / 0.22 px. The same re-solve on the world (`[slam.extra] final_pose_refinement_s
+        /// = 10`), seeds 1–5, session 30: marker error mean 4.37 → 4.33 px, median 3.78 →
+        /// 3.73 px, better on 12 of 15 (the urban drives by 0.1–0.5 px) but the seed-3
+        /// highway 3.75 → 4.74 px; ATE within 0.02 % on every drive. Its error is the
+        /// drift that a Sim(3) fit leaves, not a frame's pose on its points: not the
+        /// world's default.
         const INTRA_FINAL_POSE_REFINEMENT_S: f64 = 10.0;
         /// Cabin branch: a new map continues the last one's frame (`new_map_continues`). The
         /// cabin is one rigid scene, and a head stays within centimetres of where tracking

@@ -519,7 +519,7 @@ impl BranchConfig {
         /// on the points it had at initialisation instead was mixed (9–12: 0.37 px mean,
         /// 11 of 12; 1–5: 12 of 15, the seed-4 urban 0.41 → 0.59 px). Then a second pass of
         /// each re-solve drops the matches beyond the χ² bound of the residuals' own robust
-        /// scale (`final_trajectory::ROBUST_CHI2`): on the seed-10 highway frames 14–44 were
+        /// scale (`optimizer::CHI2_2DOF`): on the seed-10 highway frames 14–44 were
         /// 1–3.8 px off, each pulled 0.3° along its weak direction by a few matches 2–5 px
         /// from the ground truth's projection of their points (the rest: median 0.16 px).
         /// Cabin marker error mean / median / worst: seeds 1–5 0.37 / 0.40 / 0.48 → 0.28 /

@@ -21,29 +21,28 @@
 //! observations as they are then ([`FinalTrajectory::record_keyframe`]): its pose is the
 //! two-view reconstruction's, while the points it sees move with every later BA. Each
 //! re-solve has a second pass on the matches within the χ² bound of its residuals' own
-//! robust scale ([`ROBUST_CHI2`]). Measured on the cabin: see
+//! robust scale ([`CHI2_2DOF`]). Measured on the cabin: see
 //! `BranchConfig::final_pose_refinement_s`.
 
 use super::frame::{Frame, ScalePyramid};
 use super::map::{KfId, Map, MpId};
-use super::optimizer::{optimize_pose, PoseObs};
+use super::optimizer::{optimize_pose, PoseObs, CHI2_2DOF};
 use crate::features::Keypoint;
 use crate::geometry::{Camera, Pose, Trajectory};
-use nalgebra::{Isometry3, Point2};
+use nalgebra::{Isometry3, Point2, Vector3};
 use std::collections::VecDeque;
 
 /// Least surviving map points (and inliers after the re-solve) to refine a frame, as the
 /// tracker's own least inliers (ORB-SLAM: 30).
 const REFINE_MIN_POINTS: usize = 30;
-/// The re-solve's second pass: observations farther from their projection than the χ²
-/// bound (95 %, 2 DoF) of the residuals' own robust scale are dropped and the pose solved
-/// again. The first pass classifies against the detector's σ per pyramid level (1 px at
+/// Least bound of the re-solve's second pass, pixels (below it a residual is noise at any
+/// scale). That pass drops the observations farther from their projection than the χ²
+/// bound ([`CHI2_2DOF`]) of the residuals' own robust scale and solves the pose again.
+/// The first pass classifies against the detector's σ per pyramid level (1 px at
 /// level 0), but the cabin's matches are patch-aligned to about 0.2 px: a few matches
 /// 2–5 px off (against the ground truth's projection of their final points) stayed
 /// inliers and pulled the pose along its weak direction (a rotation about a point at
 /// the cabin's depth with its matching translation; seed-10 highway, session 27).
-const ROBUST_CHI2: f64 = 5.991;
-/// Least bound of that second pass, pixels (below it a residual is noise at any scale).
 const ROBUST_MIN_PX: f64 = 0.5;
 /// Median of a 2-D Gaussian residual's norm in units of its per-axis σ: √(2 ln 2).
 const MEDIAN_NORM_PER_SIGMA: f64 = 1.177_410_022_515_474_7;
@@ -277,11 +276,8 @@ impl FinalTrajectory {
             };
             for (mp, kp) in k.points.iter().zip(&k.keypoints) {
                 if let Some(p) = mp.and_then(|mp| map.points.get(&mp)) {
-                    self.scratch.push(PoseObs {
-                        point: p.pos,
-                        px: Point2::new(kp.x as f64, kp.y as f64),
-                        inv_sigma2: ref_.pyramid.inv_sigma2(kp.octave),
-                    });
+                    let o = pose_obs(&ref_.pyramid, p.pos, kp.x, kp.y, kp.octave);
+                    self.scratch.push(o);
                 }
             }
         } else {
@@ -289,11 +285,8 @@ impl FinalTrajectory {
             let end = (start + r.count as usize).min(self.obs.len());
             for o in self.obs.range(start.min(end)..end) {
                 if let Some(p) = map.points.get(&o.mp) {
-                    self.scratch.push(PoseObs {
-                        point: p.pos,
-                        px: Point2::new(o.x as f64, o.y as f64),
-                        inv_sigma2: ref_.pyramid.inv_sigma2(o.octave),
-                    });
+                    let o = pose_obs(&ref_.pyramid, p.pos, o.x, o.y, o.octave);
+                    self.scratch.push(o);
                 }
             }
         }
@@ -369,6 +362,16 @@ impl FinalTrajectory {
     }
 }
 
+/// The pose-only factor of a point at `point` seen at pixel (`x`, `y`) on pyramid level
+/// `octave`.
+fn pose_obs(pyramid: &ScalePyramid, point: Vector3<f64>, x: f32, y: f32, octave: u8) -> PoseObs {
+    PoseObs {
+        point,
+        px: Point2::new(x as f64, y as f64),
+        inv_sigma2: pyramid.inv_sigma2(octave),
+    }
+}
+
 /// Pixel distance of an observation from its point's projection under `tcw`.
 fn residual_px(camera: &Camera, tcw: &Isometry3<f64>, o: &PoseObs) -> Option<f64> {
     let pc = tcw * nalgebra::Point3::from(o.point);
@@ -379,8 +382,9 @@ fn residual_px(camera: &Camera, tcw: &Isometry3<f64>, o: &PoseObs) -> Option<f64
 }
 
 /// Keeps in `obs` the first pass's inliers within the χ² bound of their residuals' robust
-/// scale ([`ROBUST_CHI2`], [`ROBUST_MIN_PX`]); returns whether it dropped any. `residuals`
-/// is scratch.
+/// scale ([`CHI2_2DOF`], [`ROBUST_MIN_PX`]); returns whether it dropped any. `residuals`
+/// is scratch: each observation's residual (∞ for an outlier or a point behind the
+/// camera), then the finite ones again, for their median.
 fn keep_within_robust_scale(
     camera: &Camera,
     tcw: &Isometry3<f64>,
@@ -388,29 +392,32 @@ fn keep_within_robust_scale(
     outlier: &[bool],
     residuals: &mut Vec<f64>,
 ) -> bool {
+    let n = obs.len();
     residuals.clear();
-    residuals.extend(
-        obs.iter()
-            .zip(outlier)
-            .filter(|(_, out)| !**out)
-            .filter_map(|(o, _)| residual_px(camera, tcw, o)),
-    );
-    if residuals.is_empty() {
+    residuals.extend(obs.iter().enumerate().map(|(i, o)| match outlier.get(i) {
+        Some(false) => residual_px(camera, tcw, o).unwrap_or(f64::INFINITY),
+        _ => f64::INFINITY,
+    }));
+    for i in 0..n {
+        if residuals[i].is_finite() {
+            residuals.push(residuals[i]);
+        }
+    }
+    let finite = &mut residuals[n..];
+    if finite.is_empty() {
         return false;
     }
-    let mid = residuals.len() / 2;
-    let (_, median, _) = residuals.select_nth_unstable_by(mid, f64::total_cmp);
+    let mid = finite.len() / 2;
+    let (_, median, _) = finite.select_nth_unstable_by(mid, f64::total_cmp);
     let sigma = *median / MEDIAN_NORM_PER_SIGMA;
-    let bound = (ROBUST_CHI2.sqrt() * sigma).max(ROBUST_MIN_PX);
-    let before = obs.len();
+    let bound = (CHI2_2DOF.sqrt() * sigma).max(ROBUST_MIN_PX);
     let mut k = 0;
-    obs.retain(|o| {
-        let keep = !outlier.get(k).copied().unwrap_or(true)
-            && residual_px(camera, tcw, o).is_some_and(|r| r <= bound);
+    obs.retain(|_| {
+        let keep = residuals[k] <= bound;
         k += 1;
         keep
     });
-    obs.len() < before
+    obs.len() < n
 }
 
 #[cfg(test)]
@@ -584,11 +591,8 @@ mod tests {
             .iter()
             .zip(&frame.keypoints)
             .filter_map(|(mp, kp)| {
-                Some(PoseObs {
-                    point: map.points.get(&(*mp)?)?.pos,
-                    px: Point2::new(kp.x as f64, kp.y as f64),
-                    inv_sigma2: pyramid.inv_sigma2(kp.octave),
-                })
+                let p = map.points.get(&(*mp)?)?.pos;
+                Some(pose_obs(&pyramid, p, kp.x, kp.y, kp.octave))
             })
             .collect();
         let mut first = truth;

@@ -483,6 +483,13 @@ impl Config {
                     "slam.{name}.triangulation_min_parallax_deg = {d} must be in [0, 90)"
                 ));
             }
+            let (p, full) = (b.init_provisional_parallax_deg, b.init_min_parallax_deg);
+            if !(p.is_finite() && (p == 0.0 || (p > 0.0 && p < full))) {
+                return Err(format!(
+                    "slam.{name}.init_provisional_parallax_deg = {p} must be 0 (off) or \
+                     below init_min_parallax_deg = {full}"
+                ));
+            }
             let f = b.final_pose_refinement_s;
             if !(f.is_finite() && f >= 0.0) {
                 return Err(format!(
@@ -544,6 +551,26 @@ mod tests {
         let c = Config::parse("[slam.intra]\npatch_refinement = false\n", "x")
             .expect("patch_refinement is a slam key");
         assert!(!c.slam.intra.patch_refinement);
+        // A provisional map in the cabin only, below its full parallax; 0 turns it off.
+        assert_eq!(
+            Config::default().slam.intra.init_provisional_parallax_deg,
+            0.35
+        );
+        assert_eq!(
+            Config::default().slam.extra.init_provisional_parallax_deg,
+            0.0
+        );
+        for bad in ["-0.1", "0.5", "nan"] {
+            let t = format!("[slam.intra]\ninit_provisional_parallax_deg = {bad}\n");
+            let e = Config::parse(&t, "x").unwrap_err();
+            assert!(
+                e.msg.contains("init_provisional_parallax_deg"),
+                "{bad}: {e}"
+            );
+        }
+        let c = Config::parse("[slam.intra]\ninit_provisional_parallax_deg = 0.0\n", "x")
+            .expect("0 turns it off");
+        assert_eq!(c.slam.intra.init_provisional_parallax_deg, 0.0);
         // A new map continues the lost one's frame in the cabin only.
         assert!(Config::default().slam.intra.new_map_continues);
         assert!(!Config::default().slam.extra.new_map_continues);

@@ -470,10 +470,16 @@ impl Stage for SlamStage {
         // 6-DoF or rotation-only (`cabin_rotation_prior`).
         if self.ctx == crate::Context::Extra {
             let cabin = &p.track[crate::Context::Intra.index()];
+            // On a provisional cabin map, its rotation-only pose (`TrackOutput::rotation_only`).
+            let pose = if cabin.provisional {
+                cabin.rotation_only.as_ref()
+            } else {
+                cabin.pose.as_ref()
+            };
             if let (
                 crate::slam::TrackingState::Ok | crate::slam::TrackingState::RotationOnly,
                 Some(pose),
-            ) = (cabin.state, &cabin.pose)
+            ) = (cabin.state, pose)
             {
                 self.branch
                     .observe_cabin_pose(p.frame.t_ns, cabin.map_id, pose);
@@ -489,6 +495,14 @@ impl Stage for SlamStage {
         stats.count(&format!("slam.{n}.relocalisations"), s.relocalisations);
         stats.count(&format!("slam.{n}.new_maps"), s.new_maps);
         stats.count(&format!("slam.{n}.maps_continued"), s.maps_continued);
+        stats.count(
+            &format!("slam.{n}.provisional_rebuilt"),
+            s.provisional_rebuilt,
+        );
+        stats.count(
+            &format!("slam.{n}.provisional_dropped"),
+            s.provisional_dropped,
+        );
         stats.count(
             &format!("slam.{n}.cabin_rotation_factors"),
             s.cabin_rotation_factors,

@@ -7,7 +7,7 @@
 
 use super::final_trajectory::FinalTrajectory;
 use super::frame::{Frame, ScalePyramid};
-use super::initializer::{initialize, motion_heading_deg, refine, InitConfig};
+use super::initializer::{initialize, motion_heading_deg, refine, InitConfig, InitResult};
 use super::local_mapping::{LocalMapper, LocalMappingConfig, TriangulationLimits};
 use super::map::{KfId, Map};
 use super::mapping_thread::MappingThread;
@@ -93,6 +93,12 @@ pub struct SlamBranch {
     pub(super) continuation_base: Option<Isometry3<f64>>,
     /// `patch_refinement`: the images the matches are aligned against (`None` when off).
     pub(super) patch: Option<Box<super::patch_align::PatchImages>>,
+    /// `init_provisional_parallax_deg`: the provisional map's reference, until the map is
+    /// rebuilt or dropped.
+    pub(super) provisional: Option<Box<super::provisional::Provisional>>,
+    /// With a provisional map: the current frame's rotation-only world→camera rotation from
+    /// the reference (`TrackOutput::rotation_only`), `None` when not measured.
+    pub(super) provisional_rotation: Option<nalgebra::UnitQuaternion<f64>>,
 }
 
 /// Where a lost map left off (`new_map_continues`).
@@ -235,6 +241,8 @@ impl SlamBranch {
             patch: cfg
                 .patch_refinement
                 .then(|| Box::new(super::patch_align::PatchImages::default())),
+            provisional: None,
+            provisional_rotation: None,
             cfg,
         }
         .with_local_mapping_thread()
@@ -319,27 +327,33 @@ impl SlamBranch {
             th.discard();
         }
         self.final_traj.resolve(&self.map);
-        let id = self.map.id + 1;
-        self.map.reset(id);
-        self.mapper.reset();
+        self.clear_map(self.map.id + 1);
         self.state = TrackingState::NotInitialised;
         self.init_ref = None;
+        self.provisional = None;
         self.chain = None;
         self.continuation_base = None;
         self.velocity = None;
-        self.car.clear();
-        self.centres.clear();
-        self.map_speed.clear();
         self.ref_kf = None;
         self.lost_since_ns = None;
         self.self_check
             .reset(self.cfg.metric_scale == MetricScale::CanSpeed);
         self.metric = false;
+        self.stats.new_maps += 1;
+    }
+
+    /// Empties the map (id `id`) and what was measured on it: the local mapper's queue, the
+    /// car's recent rotations, centres and speeds, the marker scale fit.
+    pub(super) fn clear_map(&mut self, id: u32) {
+        self.map.reset(id);
+        self.mapper.reset();
+        self.car.clear();
+        self.centres.clear();
+        self.map_speed.clear();
         self.marker_fit = None;
         if let Some(m) = self.marker_scale.as_mut() {
             m.reset();
         }
-        self.stats.new_maps += 1;
     }
 
     /// Monocular initialisation step on `self.cur`. Returns whether a map was created.
@@ -383,38 +397,78 @@ impl SlamBranch {
         let Some(reference) = self.init_ref.as_ref() else {
             return Ok(false);
         };
-        let icfg = InitConfig {
-            min_parallax_deg: self.cfg.init_min_parallax_deg,
+        // A provisional first map may start below the full parallax (`slam::provisional`);
+        // not for a map that continues a lost one (its frame is the lost map's).
+        let provisional_deg = self.cfg.init_provisional_parallax_deg;
+        let allow_provisional = provisional_deg > 0.0
+            && provisional_deg < self.cfg.init_min_parallax_deg
+            && self.continuation_base.is_none();
+        let icfg = self.init_config(if allow_provisional {
+            provisional_deg
+        } else {
+            self.cfg.init_min_parallax_deg
+        });
+        let Some((res, scale, metric)) = self.reconstruct(reference, &pairs, &icfg)? else {
+            tracing::debug!("{}: init rejected ({n} matches)", self.name);
+            return Ok(false);
+        };
+        let chain = self.chain.take();
+        let mut ref_frame = self.init_ref.take().unwrap_or_default();
+        self.build_map(&mut ref_frame, &res, &pairs, chain.as_ref(), scale, metric);
+        let provisional = allow_provisional && res.parallax_deg < self.cfg.init_min_parallax_deg;
+        // The frame's rotation-only pose, measured above (`TrackOutput::rotation_only`).
+        self.provisional_rotation = if provisional { rot } else { None };
+        if provisional {
+            self.start_provisional(ref_frame, chain, res.parallax_deg);
+        }
+        Ok(true)
+    }
+
+    /// The two-view initialisation's thresholds, with least parallax `min_parallax_deg`.
+    pub(super) fn init_config(&self, min_parallax_deg: f64) -> InitConfig {
+        InitConfig {
+            min_parallax_deg,
             min_triangulated: self.cfg.init_min_points,
             try_other_model: self.cfg.init_try_other_model,
             h_ambiguity_ratio: self.cfg.init_h_ambiguity_ratio,
             lo_ransac: self.cfg.init_lo_ransac,
             ..InitConfig::default()
-        };
+        }
+    }
+
+    /// Two-view reconstruction of `reference` and the current frame from their matches
+    /// `pairs`, refined by the initial BA and checked (points, heading); with the map's
+    /// scale (median depth 1, or the CAN distance between the two frames) and whether that
+    /// scale is metric. `None` when it is rejected.
+    pub(super) fn reconstruct(
+        &self,
+        reference: &Frame,
+        pairs: &[(u32, u32)],
+        icfg: &InitConfig,
+    ) -> anyhow::Result<Option<(InitResult, f64, bool)>> {
         let Some(mut res) = initialize(
             &self.camera,
             &self.pyramid,
             reference,
             &self.cur,
-            &pairs,
-            &icfg,
+            pairs,
+            icfg,
         )?
         else {
-            tracing::debug!("{}: init rejected ({n} matches)", self.name);
-            return Ok(false);
+            return Ok(None);
         };
         refine(
             &self.camera,
             &self.pyramid,
             reference,
             &self.cur,
-            &pairs,
+            pairs,
             &mut res,
         );
         let npts = res.points.iter().flatten().count();
         if npts < self.cfg.init_min_points {
             tracing::debug!("{}: init: {npts} points after BA", self.name);
-            return Ok(false);
+            return Ok(None);
         }
         let heading = motion_heading_deg(&res.t21);
         if self.cfg.init_max_heading_deg > 0.0 && heading > self.cfg.init_max_heading_deg {
@@ -423,23 +477,23 @@ impl SlamBranch {
                 self.name,
                 self.cfg.init_max_heading_deg
             );
-            return Ok(false);
+            return Ok(None);
         }
         tracing::debug!(
-            "{}: init: {npts} points, motion {heading:.1}° off the optical axis \
-             (frames at {} and {} ns, direction {:?}, rotation {:?})",
+            "{}: init: {npts} points, parallax {:.2}°, motion {heading:.1}° off the optical \
+             axis (frames at {} and {} ns, direction {:?}, rotation {:?})",
             self.name,
+            res.parallax_deg,
             reference.t_ns,
             self.cur.t_ns,
             res.t21.translation.vector.normalize().as_slice(),
             res.t21.rotation.scaled_axis().as_slice()
         );
-        // Scale: median depth 1, or the CAN distance between the two frames.
         let mut depths: Vec<f64> = res.points.iter().flatten().map(|p| p.z).collect();
         depths.sort_by(f64::total_cmp);
         let median = depths[depths.len() / 2];
         if !(median.is_finite() && median > 0.0) {
-            return Ok(false);
+            return Ok(None);
         }
         let mut scale = 1.0 / median;
         let mut metric = false;
@@ -453,13 +507,26 @@ impl SlamBranch {
                 }
             }
         }
+        Ok(Some((res, scale, metric)))
+    }
+
+    /// Builds the map from the two-view reconstruction `res` of `ref_frame` (its first
+    /// keyframe) and the current frame (its second) with matches `pairs`, at `scale`
+    /// (`metric`: metres); the rotation-only poses of `chain` join the final-map trajectory.
+    pub(super) fn build_map(
+        &mut self,
+        ref_frame: &mut Frame,
+        res: &InitResult,
+        pairs: &[(u32, u32)],
+        chain: Option<&RotationChain>,
+        scale: f64,
+        metric: bool,
+    ) {
         // Build the map: reference keyframe at the origin (or where the rotation chain has
         // it: turned, at the chain's origin), current at t21 from it.
-        let chain = self.chain.take();
-        let origin = chain.as_ref().map_or_else(Isometry3::identity, |c| {
+        let origin = chain.map_or_else(Isometry3::identity, |c| {
             Isometry3::from_parts(nalgebra::Translation3::identity(), c.ref_rot)
         });
-        let mut ref_frame = self.init_ref.take().unwrap_or_default();
         ref_frame.tcw = origin;
         ref_frame.points.iter_mut().for_each(|p| *p = None);
         let mut t21 = res.t21;
@@ -468,7 +535,7 @@ impl SlamBranch {
         self.rot_only_frame = false;
         self.cur.points.iter_mut().for_each(|p| *p = None);
         self.cur.outlier.iter_mut().for_each(|o| *o = false);
-        let kf0 = self.map.add_keyframe(&ref_frame);
+        let kf0 = self.map.add_keyframe(ref_frame);
         let kf1 = self.map.add_keyframe(&self.cur);
         if let Some(p) = self.patch.as_mut() {
             p.keep_for_keyframe(&self.map, kf0, true);
@@ -490,13 +557,13 @@ impl SlamBranch {
         // The rotation-only poses of the chain join the final-map trajectory on the first
         // keyframe, in time order around it (the current frame is a keyframe, not one), once
         // its points exist for their matches to observe.
-        if let Some(c) = chain.as_ref() {
+        if let Some(c) = chain {
             let t_ref = ref_frame.t_ns;
             self.record_chain(c, kf0, |t| t < t_ref);
         }
         self.final_traj
             .record_keyframe(ref_frame.t_ns, &self.map, &ref_frame.tcw, kf0);
-        if let Some(c) = chain.as_ref() {
+        if let Some(c) = chain {
             let (t_ref, t_cur) = (ref_frame.t_ns, self.cur.t_ns);
             self.record_chain(c, kf0, |t| t > t_ref && t < t_cur);
         }
@@ -527,7 +594,6 @@ impl SlamBranch {
             self.stats.maps_continued += 1;
         }
         self.continuation = None;
-        Ok(true)
     }
 
     /// The last tracked frame and its reference keyframe's median depth, for the next map
@@ -678,29 +744,19 @@ impl SlamBranch {
         let rot = est.r21 * chain.ref_rot;
         self.cur.tcw = Isometry3::from_parts(nalgebra::Translation3::identity(), rot);
         let start = chain.obs.len();
-        if self.cfg.final_pose_refinement_s > 0.0 && start + pairs.len() <= MAX_CHAIN_OBS {
-            // With `patch_refinement`, each kept match aligned on the reference's patch (the
-            // frame's own keypoints, which the initialisation uses, stay the detector's).
+        if self.cfg.final_pose_refinement_s > 0.0 {
             let ref_tcw = Isometry3::from_parts(nalgebra::Translation3::identity(), chain.ref_rot);
-            for &(i, j) in pairs {
-                let (Some(mut kp), Some(rk), Some(rb)) = (
-                    self.cur.keypoints.get(j as usize).copied(),
-                    reference.keypoints.get(i as usize),
-                    reference.bearings.get(i as usize),
-                ) else {
-                    continue;
-                };
-                if let Some(p) = self.patch.as_mut() {
-                    if let Some(u) =
-                        p.align_on_init_ref(&self.camera, &ref_tcw, &self.cur.tcw, rk, rb, &kp)
-                    {
-                        kp.x = u.x as f32;
-                        kp.y = u.y as f32;
-                        self.stats.patch_refinements += 1;
-                    }
-                }
-                chain.obs.push(ChainObs { ref_idx: i, kp });
-            }
+            keep_chain_matches(
+                &mut chain.obs,
+                &self.camera,
+                reference,
+                &ref_tcw,
+                &self.cur,
+                &self.cur.tcw,
+                pairs,
+                self.patch.as_deref_mut(),
+                &mut self.stats,
+            );
         }
         chain.poses.push(ChainPose {
             t_ns: self.cur.t_ns,
@@ -737,6 +793,13 @@ impl SlamBranch {
         out.map_id = self.map.id;
         out.tracked.clear();
         out.pose = None;
+        out.provisional = self.state == TrackingState::Ok && self.provisional.is_some();
+        out.rotation_only = None;
+        if out.provisional {
+            out.rotation_only = self
+                .provisional_rotation
+                .map(|r| Isometry3::from_parts(nalgebra::Translation3::identity(), r.inverse()));
+        }
         if state == TrackingState::RotationOnly {
             // In the lost map's frame when the next map continues it.
             let tcw = match &self.continuation_base {
@@ -770,6 +833,47 @@ impl SlamBranch {
     }
 }
 
+/// Keeps the matches `pairs` of frame `cur` (world→camera `cur_tcw`, its rotation only: a
+/// rotation-only pose, or a provisional map's pose near the reference) with the chain's
+/// reference `reference` (world→camera `ref_tcw`, a rotation) in `obs`, for the final-map
+/// re-solve; with `patch_refinement` each aligned on the reference's patch (the frame's own
+/// keypoints, which the initialisation uses, stay the detector's). Nothing beyond
+/// [`MAX_CHAIN_OBS`].
+#[allow(clippy::too_many_arguments)]
+pub(super) fn keep_chain_matches(
+    obs: &mut Vec<ChainObs>,
+    camera: &Camera,
+    reference: &Frame,
+    ref_tcw: &Isometry3<f64>,
+    cur: &Frame,
+    cur_tcw: &Isometry3<f64>,
+    pairs: &[(u32, u32)],
+    mut patch: Option<&mut super::patch_align::PatchImages>,
+    stats: &mut BranchStats,
+) {
+    if obs.len() + pairs.len() > MAX_CHAIN_OBS {
+        return;
+    }
+    let cur_rot = Isometry3::from_parts(nalgebra::Translation3::identity(), cur_tcw.rotation);
+    for &(i, j) in pairs {
+        let (Some(mut kp), Some(rk), Some(rb)) = (
+            cur.keypoints.get(j as usize).copied(),
+            reference.keypoints.get(i as usize),
+            reference.bearings.get(i as usize),
+        ) else {
+            continue;
+        };
+        if let Some(p) = patch.as_deref_mut() {
+            if let Some(u) = p.align_on_init_ref(camera, ref_tcw, &cur_rot, rk, rb, &kp) {
+                kp.x = u.x as f32;
+                kp.y = u.y as f32;
+                stats.patch_refinements += 1;
+            }
+        }
+        obs.push(ChainObs { ref_idx: i, kp });
+    }
+}
+
 impl Tracker for SlamBranch {
     fn name(&self) -> &str {
         &self.name
@@ -788,6 +892,8 @@ impl Tracker for SlamBranch {
             out.state = self.state;
             out.pose = None;
             out.map_id = self.map.id;
+            out.provisional = false;
+            out.rotation_only = None;
             out.tracked.clear();
             return Ok(());
         }
@@ -808,9 +914,13 @@ impl Tracker for SlamBranch {
                 }
             }
             TrackingState::Ok => {
-                if self.track_frame() {
+                if self.try_rebuild()? {
+                    // The provisional map rebuilt on this frame (its second keyframe).
+                } else if self.track_frame() {
                     self.after_tracking();
+                    self.keep_provisional_frame();
                 } else {
+                    self.forget_provisional("tracking lost");
                     tracing::debug!("{} frame {}: lost", self.name, self.frame_index - 1);
                     if self.cfg.new_map_continues {
                         self.continuation = self.where_lost();

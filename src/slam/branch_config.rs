@@ -53,6 +53,14 @@ pub struct BranchConfig {
     pub init_search_frac: f64,
     /// Least parallax for initialisation, degrees (ORB-SLAM: 1.0).
     pub init_min_parallax_deg: f64,
+    /// Least parallax of a provisional first map, degrees; 0 = off (ORB-SLAM has none; the
+    /// cabin: see `for_context`). A reconstruction between this and `init_min_parallax_deg`
+    /// starts the map at once, and the branch keeps matching the same reference: once a
+    /// frame reaches `init_min_parallax_deg` with it (within
+    /// [`PROVISIONAL_WINDOW_S`](crate::slam::provisional::PROVISIONAL_WINDOW_S)), the map
+    /// is rebuilt from that pair in the same frame and the provisional map's frames are
+    /// re-solved on it; otherwise it is dropped and a new map started (`slam::provisional`).
+    pub init_provisional_parallax_deg: f64,
     /// Least triangulated points for initialisation (ORB-SLAM: 50).
     pub init_min_points: usize,
     /// Check the other two-view model (homography / essential) when the one chosen by
@@ -226,6 +234,7 @@ impl Default for BranchConfig {
             init_min_matches: 100,
             init_search_frac: 0.1,
             init_min_parallax_deg: 1.0,
+            init_provisional_parallax_deg: 0.0,
             init_min_points: 50,
             init_try_other_model: false,
             init_h_ambiguity_ratio: 0.7,
@@ -578,6 +587,30 @@ impl BranchConfig {
         /// reference camera that the warp assumes is a poor model of the road seen at a
         /// grazing angle.
         const INTRA_PATCH_REFINEMENT: bool = true;
+        /// Cabin branch: a provisional map from 0.35° of parallax, rebuilt from the same
+        /// reference at `INIT_PARALLAX_DEG` (`init_provisional_parallax_deg`,
+        /// `slam::provisional`). Session 31, 480², `scripts/slam-seeds`, default config:
+        /// seeds 1–5, the cabin's map within 15 frames on 10 → 15 of 15 drives (frames 3–12,
+        /// were 6–25), marker error mean / median / worst 0.28 / 0.31 / 0.40 → 0.28 / 0.31 /
+        /// 0.39 px, rotation 0.03° mean either way (the final map is the full-parallax one),
+        /// online frame-to-frame rotation 0.05 → 0.06° mean, worst 0.08 → 0.12° (the steps
+        /// at the start and at the rebuild); 12 unseen drives of seeds 9–12, 10 → 12 of 12,
+        /// marker error 0.31 / 0.34 / 0.46 px either way; 24 of the 27 rebuilt, 3 reached
+        /// 0.5° at once, none dropped. The world, whose cabin rotation factors take the
+        /// cabin's rotation-only poses until the rebuild (`TrackOutput::rotation_only`), is
+        /// unchanged on all 27 (every row of the summary identical). Fed the provisional
+        /// map's poses instead, it was worse without a scale: ATE 0.33 / 0.38 / 0.55 → 0.40 /
+        /// 0.38 / 0.88 % (≤ 0.5 % on 11 → 9 of 15) and 0.36 / 0.23 / 0.85 → 0.46 / 0.37 /
+        /// 1.20 % on seeds 9–12 (four highways and an unscaled map's early scale); with the
+        /// rotation-only poses but none on the provisional map's first frame, 0.34 / 0.27 /
+        /// 0.83 % and 0.43 / 0.30 / 1.42 % (the world diverged from that one frame on). The
+        /// same 0.35° as the map's own start (no rebuild): cabin marker error 1.92 px mean,
+        /// worst 12.85 px (`INIT_PARALLAX_DEG`). With `can_speed`, the 24 drives of seeds 1–8:
+        /// the cabin within 15 frames on 17 → 24, marker error 0.26 / 0.27 / 0.54 px either
+        /// way, the world identical (ATE 0.12 / 0.11 / 0.28 %). 1408², seed 1, default: the
+        /// cabin's map from frames 16 / 11 / 15 → 9 / 10 / 9 (urban / highway / garage),
+        /// marker error 0.14 / 0.16 / 0.22 px either way; the world identical.
+        const INTRA_PROVISIONAL_PARALLAX_DEG: f64 = 0.35;
         /// World branch: the cabin's rotation in tracking (`cabin_tracking_prior_deg`, σ
         /// 0.1° a frame; `cabin_tracking_prior`): the frame's rotation predicted from the
         /// cabin's of the same frame and the car's orientation at the last frames, as the
@@ -687,6 +720,7 @@ impl BranchConfig {
                 final_pose_refinement_s: INTRA_FINAL_POSE_REFINEMENT_S,
                 new_map_continues: INTRA_NEW_MAP_CONTINUES,
                 patch_refinement: INTRA_PATCH_REFINEMENT,
+                init_provisional_parallax_deg: INTRA_PROVISIONAL_PARALLAX_DEG,
                 ..base
             },
             Context::Extra => BranchConfig {
@@ -725,6 +759,10 @@ pub struct BranchStats {
     pub relocalisations: u64,
     /// Maps started after the first.
     pub new_maps: u64,
+    /// Provisional maps (`init_provisional_parallax_deg`) rebuilt at full parallax.
+    pub provisional_rebuilt: u64,
+    /// Provisional maps dropped (the full parallax not reached in time, or tracking lost).
+    pub provisional_dropped: u64,
     /// Of them, maps started because the self-check failed `new_map_after_failures` times
     /// in a row.
     pub self_check_new_maps: u64,

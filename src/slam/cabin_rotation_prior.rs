@@ -14,7 +14,9 @@
 //! The cabin's rotation-only poses (before its map, `rotation_only`) count as well: a
 //! rotation chain and the map that grows from it share one frame and one map id (a broken
 //! chain takes a new id). A world map that starts before the cabin's would otherwise get no
-//! factor in its first, most ambiguous local BAs.
+//! factor in its first, most ambiguous local BAs. While the cabin's map is provisional
+//! (`slam::provisional`), the cabin's rotation-only poses go on being the ones recorded
+//! (`TrackOutput::rotation_only`).
 //!
 //! Under the left update `R ← exp(ω) R`: `e ≈ e₀ + ω_b − C_ab ω_a`, so
 //! `∂e/∂(ω, v)_a = [−C_ab, 0]`, `∂e/∂(ω, v)_b = [I, 0]`.

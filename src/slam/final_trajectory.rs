@@ -324,6 +324,29 @@ impl FinalTrajectory {
         }
     }
 
+    /// Drops the records from time `t_ns` on that are not resolved yet, with their
+    /// observations: their map was replaced by one they will be recorded on again
+    /// (`slam::provisional`).
+    pub fn discard_from(&mut self, t_ns: i64) {
+        let k = self.records[self.resolved_upto..]
+            .iter()
+            .position(|r| r.t_ns >= t_ns)
+            .map_or(self.records.len(), |i| self.resolved_upto + i);
+        if k >= self.records.len() {
+            return;
+        }
+        if k < self.refined_upto {
+            // Every observation held belongs to a record from `refined_upto` on.
+            self.obs_base += self.obs.len() as u64;
+            self.obs.clear();
+            self.refined_upto = k;
+        } else {
+            let keep = self.records[k].first.saturating_sub(self.obs_base) as usize;
+            self.obs.truncate(keep);
+        }
+        self.records.truncate(k);
+    }
+
     /// Re-expresses every frame recorded since the last call on `map`'s keyframes as they
     /// are now (refining first those not refined yet). Call it before the map is replaced
     /// and when the run ends.
@@ -498,6 +521,44 @@ mod tests {
         assert_eq!(t.len(), 2);
         assert_eq!(t.poses[0], tcw.inverse());
         assert_eq!(t.poses[1], tcw.inverse());
+    }
+
+    #[test]
+    fn discarded_records_leave_with_their_observations_and_resolved_ones_stay() {
+        let truth = pose(0.04, 0.05);
+        let (map, camera, mut frame, _) = scene(64, &truth);
+        let kf = map.keyframes.keys().next().copied().unwrap_or_default();
+        let mut ft = FinalTrajectory::default();
+        ft.enable_refinement(&camera, &ScalePyramid::new(1.2, 8), 10.0);
+        // One frame of an earlier map, resolved; three of the current one, with 64
+        // observations each.
+        ft.record(1, &map, &truth, Some(kf));
+        ft.resolve(&map);
+        for t in 2..5 {
+            frame.t_ns = t;
+            ft.record_frame(&map, &frame, Some(kf));
+        }
+        assert_eq!(ft.pending_observations(), 3 * 64);
+        // From t = 3 on: two records and their observations go.
+        ft.discard_from(3);
+        assert_eq!(ft.trajectory().len(), 2);
+        assert_eq!(ft.pending_observations(), 64);
+        // A resolved record is never discarded.
+        ft.discard_from(0);
+        assert_eq!(ft.trajectory().len(), 1);
+        assert_eq!(ft.pending_observations(), 0);
+        // Recorded again, the frames are refined on their own observations.
+        for t in 3..5 {
+            frame.t_ns = t;
+            ft.record_frame(&map, &frame, Some(kf));
+        }
+        assert_eq!(ft.pending_observations(), 2 * 64);
+        ft.resolve(&map);
+        assert_eq!(ft.refined(), 2);
+        let t = ft.trajectory();
+        assert_eq!(t.stamps.len(), 3);
+        let want = truth.inverse();
+        assert!((t.poses[2].translation.vector - want.translation.vector).norm() < 1e-6);
     }
 
     /// A keyframe at the origin seeing `n` points at 1–3 m, a camera, and a frame at

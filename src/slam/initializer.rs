@@ -7,6 +7,7 @@
 //! must clearly beat the others.
 
 use super::frame::{Frame, ScalePyramid};
+use super::optimizer::CHI2_2DOF;
 use crate::geometry::Camera;
 use anyhow::Context as _;
 use nalgebra::{
@@ -15,10 +16,9 @@ use nalgebra::{
 use opencv::core::{Mat, Point2d, Vector};
 use opencv::prelude::*;
 
-/// χ² threshold at 95 % for 1 degree of freedom (epipolar distance).
+/// χ² threshold at 95 % for 1 degree of freedom (epipolar distance); the 2-DoF one (transfer
+/// error, also the score offset) is the optimizer's [`CHI2_2DOF`].
 const CHI2_1DOF: f64 = 3.841;
-/// χ² threshold at 95 % for 2 degrees of freedom (transfer error); also the score offset.
-const CHI2_2DOF: f64 = 5.991;
 /// Homography chosen when `R_H` exceeds this (ORB-SLAM2: 0.40, ORB-SLAM3: 0.50).
 const RH_THRESHOLD: f64 = 0.45;
 /// Smallest bearing z for normalised coordinates (beyond ≈ 84° off-axis a point is not used).
@@ -505,7 +505,7 @@ pub fn refine(
     matches: &[(u32, u32)],
     res: &mut InitResult,
 ) {
-    use super::optimizer::{bundle_adjust, BaObs, BaProblem, CHI2_2DOF as CHI2};
+    use super::optimizer::{bundle_adjust, BaObs, BaProblem};
     /// Iterations of the initial bundle adjustment.
     const INIT_BA_ITERS: usize = 20;
     let mut prob = BaProblem {
@@ -543,7 +543,7 @@ pub fn refine(
     }
     let mut bad = vec![false; prob.points.len()];
     for (o, _) in prob.obs.iter().enumerate() {
-        if prob.chi2(camera, o) > CHI2 {
+        if prob.chi2(camera, o) > CHI2_2DOF {
             bad[prob.obs[o].point] = true;
         }
     }

@@ -18,6 +18,7 @@ pub mod marker_scale;
 pub mod matcher;
 pub mod optimizer;
 pub mod patch_align;
+pub mod provisional;
 pub mod relocalization;
 pub mod rotation_only;
 pub mod self_check;
@@ -73,6 +74,15 @@ pub struct TrackOutput {
     pub pose: Option<Pose>,
     /// Map id: changes when the branch starts a new map.
     pub map_id: u32,
+    /// Whether `pose` is on a provisional map (`slam::provisional`), to be rebuilt.
+    pub provisional: bool,
+    /// On a provisional map: this frame's rotation-only pose from the initialisation's
+    /// reference (`rotation_only`; camera→frame, centre at the origin), `None` when it
+    /// could not be measured. Consumers that compare the branch's rotations across frames
+    /// (the world's cabin rotation factors) take it instead of `pose`: it continues the
+    /// rotation-only poses of before the map into the rebuilt map, without the steps of the
+    /// provisional map, which is built on little parallax.
+    pub rotation_only: Option<Pose>,
     /// Map points matched in this frame (for the renderer's extra anchors, eq. 5).
     pub tracked: Vec<TrackedPoint>,
     /// Whether the branch's self-check (head-like or car-like motion) currently fails.
@@ -85,6 +95,8 @@ impl Default for TrackOutput {
             state: TrackingState::NotInitialised,
             pose: None,
             map_id: 0,
+            provisional: false,
+            rotation_only: None,
             tracked: Vec::new(),
             self_check_failed: false,
         }

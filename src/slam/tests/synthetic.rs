@@ -695,6 +695,8 @@ fn head_branch(cam: &Camera, rotation_only: bool) -> SlamBranch {
     let cfg = BranchConfig {
         rotation_only_before_init: rotation_only,
         init_min_parallax_deg: 1.0,
+        // The map at full parallax only (a provisional one: `a_provisional_cabin_map_…`).
+        init_provisional_parallax_deg: 0.0,
         ..BranchConfig::for_context(Context::Intra)
     };
     // The unwrap: the cabin's defaults are valid; a failure fails the test.
@@ -848,22 +850,50 @@ fn drift_pose(k: usize) -> Isometry3<f64> {
 /// their true displacement from frame 0 (after a Sim(3) fit of all frames), and the first
 /// mapped frame.
 fn drift_pre_map_error(refine: bool) -> (f64, usize) {
-    let cam = camera();
-    let sc = cabin_scene(700, 11);
-    let mut rng = Rng::new(17);
-    let cfg = BranchConfig {
+    let (mut b, _, first_ok) = drift_run(BranchConfig {
         init_min_parallax_deg: 1.0,
+        init_provisional_parallax_deg: 0.0,
         final_pose_refinement_s: if refine { 3.0 } else { 0.0 },
         ..BranchConfig::for_context(Context::Intra)
-    };
-    // The unwrap: the cabin's defaults with these changes are valid; a failure fails the test.
-    let mut b = SlamBranch::new("cabin", Context::Intra, cam.clone(), cfg).unwrap();
+    });
+    let err = final_centre_error(&mut b, drift_pose, |k| k > 0 && k < first_ok);
+    (err, first_ok)
+}
+
+/// The cabin branch of `cfg` on 90 frames of the head drift: the branch, its run and the
+/// first frame tracked on a map.
+fn drift_run(cfg: BranchConfig) -> (SlamBranch, Run, usize) {
+    let (cam, sc, mut rng, mut b) = drift_branch(cfg);
     let run = track_sequence(&mut b, &sc, &cam, 90, drift_pose, &mut rng);
     let first_ok = run
         .iter()
         .position(|s| s.0 == TrackingState::Ok)
         .expect("the map initialises");
+    (b, run, first_ok)
+}
+
+/// The camera, cabin, noise and cabin branch (config `cfg`) of the head drift.
+fn drift_branch(cfg: BranchConfig) -> (Camera, Scene, Rng, SlamBranch) {
+    let cam = camera();
+    // The unwrap: the cabin's defaults with the callers' changes are valid; a failure fails
+    // the test.
+    let b = SlamBranch::new("cabin", Context::Intra, cam.clone(), cfg).unwrap();
+    (cam, cabin_scene(700, 11), Rng::new(17), b)
+}
+
+/// The RMS centre error of `b`'s final-map trajectory at the frames `keep` admits, after a
+/// Sim(3) fit of all its frames to `pose`, over the RMS of their true displacement from
+/// frame 0.
+fn final_centre_error(
+    b: &mut SlamBranch,
+    pose: impl Fn(usize) -> Isometry3<f64>,
+    keep: impl Fn(usize) -> bool,
+) -> f64 {
     let traj = b.final_trajectory().expect("a final trajectory");
+    assert!(
+        traj.stamps.windows(2).all(|w| w[0] < w[1]),
+        "one final pose per frame, in time order"
+    );
     let pairs: Vec<(usize, Isometry3<f64>)> = traj
         .stamps
         .iter()
@@ -873,17 +903,17 @@ fn drift_pre_map_error(refine: bool) -> (f64, usize) {
     let e: Vec<Vector3<f64>> = pairs.iter().map(|(_, p)| p.translation.vector).collect();
     let g: Vec<Vector3<f64>> = pairs
         .iter()
-        .map(|(k, _)| drift_pose(*k).translation.vector)
+        .map(|(k, _)| pose(*k).translation.vector)
         .collect();
     let (s, r, t) = umeyama(&e, &g);
     let (mut err, mut moved) = (0.0, 0.0);
     for ((k, _), (e, g)) in pairs.iter().zip(e.iter().zip(&g)) {
-        if *k > 0 && *k < first_ok {
+        if keep(*k) {
             err += (s * (r * e) + t - g).norm_squared();
-            moved += (g - drift_pose(0).translation.vector).norm_squared();
+            moved += (g - pose(0).translation.vector).norm_squared();
         }
     }
-    ((err / moved.max(1e-30)).sqrt(), first_ok)
+    (err / moved.max(1e-30)).sqrt()
 }
 
 #[test]
@@ -899,6 +929,115 @@ fn rotation_only_frames_are_re_solved_on_the_final_map() {
     // frame 11); re-solved on the map's points they follow the head (measured: 0.11).
     assert!(kept > 0.8, "without the re-solve {kept}");
     assert!(refined < 0.3, "re-solved {refined} (without {kept})");
+}
+
+/// The cabin on the head drift (initial parallax 1°, as `drift_pre_map_error`) with a
+/// provisional map from `provisional_deg` (0: none): the first frame tracked on a map, the
+/// branch's counters, the final-map trajectory's centre error over every frame
+/// (`final_centre_error`) and the rotation error (°) of the online poses, worst frame.
+fn drift_provisional(provisional_deg: f64) -> (usize, crate::slam::BranchStats, f64, f64) {
+    let (mut b, run, first_ok) = drift_run(BranchConfig {
+        init_min_parallax_deg: 1.0,
+        init_provisional_parallax_deg: provisional_deg,
+        ..BranchConfig::for_context(Context::Intra)
+    });
+    let worst_rot = run
+        .iter()
+        .filter_map(|(_, p, g)| p.map(|p| (p.rotation.inverse() * g.rotation).angle()))
+        .fold(0.0, f64::max)
+        .to_degrees();
+    let err = final_centre_error(&mut b, drift_pose, |k| k > 0);
+    (first_ok, b.stats().clone(), err, worst_rot)
+}
+
+#[test]
+fn a_provisional_cabin_map_starts_early_and_is_rebuilt_at_full_parallax() {
+    let (first_full, stats_full, err_full, rot_full) = drift_provisional(0.0);
+    let (first_prov, stats_prov, err_prov, rot_prov) = drift_provisional(0.5);
+    // Without it, no map before the full parallax and nothing to rebuild.
+    assert_eq!(
+        stats_full.provisional_rebuilt + stats_full.provisional_dropped,
+        0
+    );
+    // With it, the map starts earlier and is rebuilt once, on the same reference.
+    assert!(
+        first_prov < first_full,
+        "provisional map at {first_prov}, full parallax at {first_full}"
+    );
+    assert_eq!(
+        (
+            stats_prov.provisional_rebuilt,
+            stats_prov.provisional_dropped
+        ),
+        (1, 0),
+        "{stats_prov:?}"
+    );
+    // The rebuilt map gives the whole trajectory, the frames tracked on the provisional map
+    // included, the accuracy of a map started at full parallax (measured: 0.0062 with,
+    // 0.0060 without; the provisional map kept instead, 0.0063).
+    assert!(
+        err_prov < 1.5 * err_full + 0.001,
+        "final-map error {err_prov} with, {err_full} without"
+    );
+    // Online, the frames after the rebuild track on the full-parallax map (worst rotation
+    // error measured: 0.24° with, 0.28° without; the provisional map kept instead, 0.67°).
+    assert!(
+        rot_prov < 0.4 && rot_full < 0.4,
+        "online rotation {rot_prov}° with, {rot_full}° without"
+    );
+}
+
+#[test]
+fn a_provisional_map_reports_the_rotation_only_pose_beside_its_own() {
+    let (cam, sc, mut rng, mut b) = drift_branch(BranchConfig {
+        init_min_parallax_deg: 1.0,
+        init_provisional_parallax_deg: 0.5,
+        ..BranchConfig::for_context(Context::Intra)
+    });
+    let gray = opencv::core::Mat::default();
+    let (mut f, mut out) = (Features::default(), TrackOutput::default());
+    let (mut provisional, mut measured, mut worst) = (0, 0, 0.0f64);
+    let mut rebuilt_at = None;
+    for k in 0..60 {
+        render(&sc, &cam, &drift_pose(k), &mut rng, &mut f);
+        b.track(k as i64 * 33_333_333, &gray, &f, &mut out).unwrap();
+        if out.provisional {
+            assert_eq!(out.state, TrackingState::Ok);
+            assert!(rebuilt_at.is_none(), "provisional again after the rebuild");
+            // The map's first frame has the rotation-only pose measured before the map was
+            // built: without it the world's cabin factors miss that frame.
+            assert!(
+                provisional > 0 || out.rotation_only.is_some(),
+                "no rotation-only pose on the provisional map's first frame {k}"
+            );
+            provisional += 1;
+            if let Some(r) = out.rotation_only {
+                // In the chain's frame (frame 0's camera), its centre at the origin.
+                assert!(r.translation.vector.norm() < 1e-12);
+                let e = (r.rotation.inverse() * drift_pose(k).rotation).angle();
+                worst = worst.max(e.to_degrees());
+                measured += 1;
+            }
+        } else {
+            assert!(out.rotation_only.is_none());
+            if provisional > 0 && rebuilt_at.is_none() {
+                rebuilt_at = Some(k);
+            }
+        }
+    }
+    assert_eq!(b.stats().provisional_rebuilt, 1);
+    assert!(
+        provisional >= 3,
+        "{provisional} provisional frames, rebuilt at {rebuilt_at:?}"
+    );
+    // The head drifts 1.5 mm a frame: the rotation-only model explains the matches on the
+    // first provisional frames only (measured: 2 of 8, 0.28° off), then refuses them
+    // (`rotation_only::MAX_RMS_PX`) and the frame has none.
+    assert!(
+        measured >= 1 && measured < provisional,
+        "{measured} of {provisional}"
+    );
+    assert!(worst < 0.4, "rotation-only error {worst}°");
 }
 
 /// A head that translates 3 mm/frame (frames 0–29: the first map), turns in place by

@@ -1040,6 +1040,60 @@ fn a_provisional_map_reports_the_rotation_only_pose_beside_its_own() {
     assert!(worst < 0.4, "rotation-only error {worst}°");
 }
 
+#[test]
+fn a_provisional_map_that_never_reaches_full_parallax_is_dropped_for_a_new_map() {
+    // The head drifts until the provisional map starts, then holds still: the parallax with
+    // the reference never grows to the full 1°, and after `PROVISIONAL_WINDOW_S` (3 s) the
+    // provisional map must go, for a new map, rather than stay built on 0.5°.
+    let (cam, sc, mut rng, mut b) = drift_branch(BranchConfig {
+        init_min_parallax_deg: 1.0,
+        init_provisional_parallax_deg: 0.5,
+        ..BranchConfig::for_context(Context::Intra)
+    });
+    let gray = opencv::core::Mat::default();
+    let (mut f, mut out) = (Features::default(), TrackOutput::default());
+    let (mut held, mut first_map, mut dropped_at) = (None, None, None);
+    for k in 0..160 {
+        let pose = drift_pose(held.unwrap_or(k));
+        render(&sc, &cam, &pose, &mut rng, &mut f);
+        b.track(k as i64 * 33_333_333, &gray, &f, &mut out).unwrap();
+        if out.provisional && held.is_none() {
+            held = Some(k);
+            first_map = Some(out.map_id);
+        }
+        if let (Some(id), None) = (first_map, dropped_at) {
+            if !out.provisional {
+                assert_ne!(
+                    out.map_id, id,
+                    "frame {k}: left the provisional map, same id"
+                );
+                dropped_at = Some(k);
+            }
+        }
+        if dropped_at.is_some() {
+            // No pose of the dropped map is reported again.
+            assert!(!out.provisional && out.rotation_only.is_none(), "frame {k}");
+        }
+    }
+    let (held, dropped_at) = (
+        held.expect("a provisional map"),
+        dropped_at.expect("dropped"),
+    );
+    let s = b.stats();
+    assert_eq!(
+        (s.provisional_rebuilt, s.provisional_dropped),
+        (0, 1),
+        "{s:?}"
+    );
+    assert!(s.new_maps >= 1, "{s:?}");
+    // Dropped once the window from the reference (before `held`) has passed, not before.
+    let window = (crate::slam::provisional::PROVISIONAL_WINDOW_S / 0.033_333_333) as usize;
+    assert!(
+        dropped_at > held + window / 2 && dropped_at <= held + window + 1,
+        "provisional from frame {held}, dropped at {dropped_at}"
+    );
+}
+
 /// A head that translates 3 mm/frame (frames 0–29: the first map), turns in place by
 /// 1.5°/frame (30–59; the lens covered at 40–42, long enough for a new map) and translates
 /// again (60–: the new map's parallax).

@@ -544,7 +544,7 @@ mod tests {
             .expect("0 turns the refinement off");
         assert_eq!(c.slam.intra.final_pose_refinement_s, 0.0);
         assert_eq!(Config::default().slam.intra.final_pose_refinement_s, 10.0);
-        assert_eq!(Config::default().slam.extra.final_pose_refinement_s, 0.0);
+        assert_eq!(Config::default().slam.extra.final_pose_refinement_s, 10.0);
         // Patch alignment of the matches in the cabin only; a table can turn it off.
         assert!(Config::default().slam.intra.patch_refinement);
         assert!(!Config::default().slam.extra.patch_refinement);

@@ -540,9 +540,8 @@ impl BranchConfig {
         /// 0.16 / 0.22 px. The same re-solve on the world (`[slam.extra] final_pose_refinement_s
         /// = 10`), seeds 1–5, session 30: marker error mean 4.37 → 4.33 px, median 3.78 →
         /// 3.73 px, better on 12 of 15 (the urban drives by 0.1–0.5 px) but the seed-3
-        /// highway 3.75 → 4.74 px; ATE within 0.02 % on every drive. Its error is the
-        /// drift that a Sim(3) fit leaves, not a frame's pose on its points: not the
-        /// world's default.
+        /// highway 3.75 → 4.74 px; ATE within 0.02 % on every drive. Made the world's
+        /// default in session 33 on its 1408² figures (`EXTRA_FINAL_POSE_REFINEMENT_S`).
         const INTRA_FINAL_POSE_REFINEMENT_S: f64 = 10.0;
         /// Cabin branch: a new map continues the last one's frame (`new_map_continues`). The
         /// cabin is one rigid scene, and a head stays within centimetres of where tracking
@@ -707,6 +706,23 @@ impl BranchConfig {
         /// the garages). I kept the 2 % gate and σ 2 % for the best worst drive (none of the 27
         /// worse by more than 0.1 %) and the tracking factor's σ.
         const EXTRA_SPEED_DISTANCE_PRIOR_REL: f64 = 0.02;
+        /// World branch: each frame's final-map pose re-solved against its points 10 s after
+        /// it was tracked, as the cabin's (`final_pose_refinement_s`, with the same robust
+        /// second pass). The world's marker is seen in its first 1–1.5 s, so the metric
+        /// scores those frames' poses relative to the first; re-solved on the final map
+        /// their rotation is steadier. Measured in session 33, 1408², seed 1 (urban /
+        /// highway / garage), default config: marker error 1.41 / 0.78 / 0.33 → 1.21 /
+        /// 0.68 / 0.31 px (floors 0.93 / 0.10 / 0.21), ATE 0.17 / 0.10 / 0.04 → 0.16 / 0.10 /
+        /// 0.03 %, rotation 0.071 / 0.084 / 0.098 → 0.044 / 0.082 / 0.096°; `can_speed`
+        /// marker error 1.50 / 0.54 / 0.48 → 1.41 / 0.36 / 0.47 px (the highway now within
+        /// 0.5 px). At 480², seeds 1–5, default: marker error mean 4.37 → 4.33 px, median
+        /// 3.78 → 3.73 px, better on 12 of 15, the seed-3 highway worse (3.75 → 4.74 px:
+        /// its first frames' rotation 0.04 → 0.13° off), ATE within 0.02 % on every drive.
+        /// At 480² the world's marker error is the scale's drift over the drive, which no
+        /// single frame's pose can mend: on the seed-1 highway the map's unit in the
+        /// marker's first second is 12 % off the Sim(3) fit's (2 % at 1408², 0.5 % with
+        /// `can_speed`), and the metric's own floor is 1.55–7.69 px.
+        const EXTRA_FINAL_POSE_REFINEMENT_S: f64 = 10.0;
         let base = BranchConfig {
             init_min_parallax_deg: INIT_PARALLAX_DEG,
             init_try_other_model: true,
@@ -736,6 +752,7 @@ impl BranchConfig {
                 speed_tracking_prior_rel: EXTRA_SPEED_TRACKING_PRIOR_REL,
                 speed_distance_prior_rel: EXTRA_SPEED_DISTANCE_PRIOR_REL,
                 triangulation_min_parallax_deg: EXTRA_TRIANGULATION_MIN_PARALLAX_DEG,
+                final_pose_refinement_s: EXTRA_FINAL_POSE_REFINEMENT_S,
                 ..base
             },
         }

@@ -881,6 +881,16 @@ fn drift_branch(cfg: BranchConfig) -> (Camera, Scene, Rng, SlamBranch) {
     (cam, cabin_scene(700, 11), Rng::new(17), b)
 }
 
+/// `drift_branch` with a provisional map from 0.5° of parallax and the full map at 1°, so a
+/// few drift frames lie between the two.
+fn provisional_drift_branch() -> (Camera, Scene, Rng, SlamBranch) {
+    drift_branch(BranchConfig {
+        init_min_parallax_deg: 1.0,
+        init_provisional_parallax_deg: 0.5,
+        ..BranchConfig::for_context(Context::Intra)
+    })
+}
+
 /// The RMS centre error of `b`'s final-map trajectory at the frames `keep` admits, after a
 /// Sim(3) fit of all its frames to `pose`, over the RMS of their true displacement from
 /// frame 0.
@@ -989,11 +999,7 @@ fn a_provisional_cabin_map_starts_early_and_is_rebuilt_at_full_parallax() {
 
 #[test]
 fn a_provisional_map_reports_the_rotation_only_pose_beside_its_own() {
-    let (cam, sc, mut rng, mut b) = drift_branch(BranchConfig {
-        init_min_parallax_deg: 1.0,
-        init_provisional_parallax_deg: 0.5,
-        ..BranchConfig::for_context(Context::Intra)
-    });
+    let (cam, sc, mut rng, mut b) = provisional_drift_branch();
     let gray = opencv::core::Mat::default();
     let (mut f, mut out) = (Features::default(), TrackOutput::default());
     let (mut provisional, mut measured, mut worst) = (0, 0, 0.0f64);
@@ -1045,11 +1051,7 @@ fn a_provisional_map_that_never_reaches_full_parallax_is_dropped_for_a_new_map()
     // The head drifts until the provisional map starts, then holds still: the parallax with
     // the reference never grows to the full 1°, and after `PROVISIONAL_WINDOW_S` (3 s) the
     // provisional map must go, for a new map, rather than stay built on 0.5°.
-    let (cam, sc, mut rng, mut b) = drift_branch(BranchConfig {
-        init_min_parallax_deg: 1.0,
-        init_provisional_parallax_deg: 0.5,
-        ..BranchConfig::for_context(Context::Intra)
-    });
+    let (cam, sc, mut rng, mut b) = provisional_drift_branch();
     let gray = opencv::core::Mat::default();
     let (mut f, mut out) = (Features::default(), TrackOutput::default());
     let (mut held, mut first_map, mut dropped_at) = (None, None, None);

@@ -4,8 +4,8 @@
 //! figure (start-up and warm-up cancel out). Counts Rust allocations only (OpenCV's own
 //! C++ buffers are reused `Mat`s and do not go through this allocator). A measurement, so
 //! `#[ignore]`d; run with `cargo test --release --test hil_alloc -- --ignored --nocapture`.
-//! With `HIL_ALLOC_SITES=N` it also samples the call sites of every N-th allocation of both
-//! two runs, and per site the steady-state rate (difference of the two runs' samples over the
+//! With `HIL_ALLOC_SITES=N` it also samples the call sites of every N-th allocation of
+//! both runs, and per site the steady-state rate (difference of the two runs' samples over the
 //! difference in frames), most frequent first (for finding what still allocates).
 
 mod hil_common;
@@ -84,24 +84,19 @@ fn site_key(bt: &std::backtrace::Backtrace) -> String {
     out.join(" < ")
 }
 
-#[test]
-#[ignore = "a measurement (allocations per frame), reported in issue 8's note"]
-fn allocations_per_frame_after_warm_up() {
-    let (_t, dir) = tmp();
-    drive(&dir.join("drive"), "urban", 120, 240);
-    let sample: u64 = std::env::var("HIL_ALLOC_SITES")
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(0);
+/// Steady-state allocations and bytes per frame of the drive in `dir` with the TOML lines
+/// `extra` after `[runtime] max_frames`, printed under `label`; with `sample` > 0 also the
+/// call sites' rates.
+fn measure(dir: &std::path::Path, label: &str, extra: &str, sample: u64) -> f64 {
     SAMPLE.store(sample, Ordering::Relaxed);
     let mut counts = Vec::new();
     let mut runs_sites: Vec<Vec<std::backtrace::Backtrace>> = Vec::new();
     for (i, n) in [40usize, 120].into_iter().enumerate() {
-        let cfg = format!("[runtime]\nmax_frames = {n}\n");
+        let cfg = format!("[runtime]\nmax_frames = {n}\n{extra}");
         let a0 = ALLOCS.load(Ordering::Relaxed);
         let b0 = BYTES.load(Ordering::Relaxed);
         TRACING.store(true, Ordering::Relaxed);
-        run(&dir.join("drive"), &dir.join(format!("r{i}")), &cfg);
+        run(&dir.join("drive"), &dir.join(format!("{label}-r{i}")), &cfg);
         TRACING.store(false, Ordering::Relaxed);
         // The sampled run's own backtraces are counted too: with sampling on, the headline
         // figure is inflated; the per-site rates are what it is for.
@@ -118,7 +113,7 @@ fn allocations_per_frame_after_warm_up() {
     let per_frame = (a1 as f64 - a0 as f64) / (n1 - n0) as f64;
     let bytes_per_frame = (b1 as f64 - b0 as f64) / (n1 - n0) as f64;
     println!(
-        "allocations per frame after warm-up: {per_frame:.1} ({:.1} KiB/frame)",
+        "allocations per frame after warm-up ({label}): {per_frame:.1} ({:.1} KiB/frame)",
         bytes_per_frame / 1024.0
     );
     if sample > 0 {
@@ -144,5 +139,31 @@ fn allocations_per_frame_after_warm_up() {
             );
         }
     }
-    assert!(per_frame.is_finite() && per_frame >= 0.0);
+    per_frame
+}
+
+/// Measured twice: with the defaults, and with both branches' final-map re-solve
+/// (`final_pose_refinement_s`, 3 s cabin and 10 s world by default) after 1 s, so that it
+/// runs on every frame of the difference (frames 40–120 of the 4 s drive; after 10 s it
+/// never would): its per-frame work is one pose-only solve at any delay, only the
+/// observations it holds grow with the delay.
+#[test]
+#[ignore = "a measurement (allocations per frame), reported in issue 8's note"]
+fn allocations_per_frame_after_warm_up() {
+    let (_t, dir) = tmp();
+    drive(&dir.join("drive"), "urban", 120, 240);
+    let sample: u64 = std::env::var("HIL_ALLOC_SITES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(0);
+    for (label, extra) in [
+        ("defaults", ""),
+        (
+            "re-solve after 1 s",
+            "[slam.intra]\nfinal_pose_refinement_s = 1.0\n[slam.extra]\nfinal_pose_refinement_s = 1.0\n",
+        ),
+    ] {
+        let per_frame = measure(&dir, label, extra, sample);
+        assert!(per_frame.is_finite() && per_frame >= 0.0, "{label}");
+    }
 }

@@ -438,16 +438,30 @@ fn bad_input_never_panics_nor_reports_invented_poses() {
 /// `cargo test --release --lib slam::tests::synthetic::tracking_cost -- --ignored --nocapture`.
 /// Measured twice: local mapping in `track` (`sync`), and on its worker as in real time
 /// (`when_ready`: a keyframe frame then costs the tracking thread only the keyframe's
-/// insertion). Prints the median and the 90th percentile; asserts only that tracking held.
+/// insertion). A third run adds the final-map re-solve (`final_pose_refinement_s`, on in
+/// both branches' defaults at 3 s and 10 s) with a 1 s delay, so that from frame 30 on each
+/// frame also re-solves the frame tracked 1 s before: the re-solve's cost per frame is the
+/// same at any delay (one pose-only solve on that frame's points), only when it starts
+/// differs. Prints the median and the 90th percentile; asserts only that tracking held
+/// (and, in the third run, that frames were re-solved).
 #[test]
 #[ignore = "timing measurement (release only); figures in issue 5's note, never a timed assertion"]
 fn tracking_cost_at_1000_features() {
     use crate::slam::mapping_thread::LocalMappingMode;
-    for mode in [LocalMappingMode::Sync, LocalMappingMode::WhenReady] {
+    for (mode, refine_s) in [
+        (LocalMappingMode::Sync, 0.0),
+        (LocalMappingMode::WhenReady, 0.0),
+        (LocalMappingMode::WhenReady, 1.0),
+    ] {
         let cam = camera();
         let sc = scene(2000, 7);
         let mut rng = Rng::new(99);
-        let mut b = default_branch(Context::Extra, &cam);
+        let cfg = BranchConfig {
+            final_pose_refinement_s: refine_s,
+            ..BranchConfig::default()
+        };
+        // The unwrap: the defaults with a positive refinement delay are valid.
+        let mut b = SlamBranch::new("cost", Context::Extra, cam.clone(), cfg).unwrap();
         b.set_local_mapping(mode).unwrap();
         let gray = opencv::core::Mat::default();
         let mut f = Features::default();
@@ -472,8 +486,9 @@ fn tracking_cost_at_1000_features() {
         }
         all.sort_by(f64::total_cmp);
         kf_frames.sort_by(f64::total_cmp);
+        let refined = b.final_traj.refined();
         eprintln!(
-            "tracking cost ({mode:?} local mapping): {:.0} features/frame; frames without keyframe: median {:.2} ms, p90 {:.2} ms (n={}); keyframe frames: median {:.2} ms, max {:.2} ms (n={})",
+            "tracking cost ({mode:?} local mapping, final-map re-solve after {refine_s} s: {refined} frames re-solved): {:.0} features/frame; frames without keyframe: median {:.2} ms, p90 {:.2} ms (n={}); keyframe frames: median {:.2} ms, max {:.2} ms (n={})",
             nfeat as f64 / 90.0,
             all[all.len() / 2],
             all[all.len() * 9 / 10],
@@ -483,6 +498,10 @@ fn tracking_cost_at_1000_features() {
             kf_frames.len()
         );
         assert!(all.len() + kf_frames.len() >= 80, "{mode:?}");
+        assert!(
+            refine_s == 0.0 || refined >= 40,
+            "{refined} frames re-solved"
+        );
     }
 }
 

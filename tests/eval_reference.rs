@@ -283,6 +283,8 @@ fn ground_truth_run_scores_zero_and_rotation_error_grows_as_predicted() {
         "{:#}",
         r["markers"]
     );
+    // Every frame sees the marker whole (a white canvas 1.5× its side around it).
+    assert_eq!(num(&r, "/markers/0/frames_partly_hidden"), 0.0);
     let e0 = num(&r, "/markers/0/reproj_mean_px_1408");
     eprintln!(
         "GT marker error: {e0} px (1408-wide), std {}",

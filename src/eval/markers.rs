@@ -22,13 +22,17 @@ use opencv::{aruco, calib3d, core, imgproc};
 /// Image width (px) the normalised error refers to: Aria's 1408² RGB frames, as the paper.
 pub const REFERENCE_WIDTH_PX: f64 = 1408.0;
 
-/// One detected marker: id and corners (TL, TR, BR, BL, subpixel).
+/// One detected marker: id and corners (TL, TR, BR, BL, subpixel), and whether it is seen
+/// whole ([`quiet_zone_clear`]).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Detection {
     /// Marker id in its dictionary.
     pub id: i32,
     /// Corners in pixels, OpenCV order TL, TR, BR, BL.
     pub corners: [Point2<f64>; 4],
+    /// The white quiet zone is seen all around the black border, inside the image: the
+    /// marker is not partly hidden, so its corners are its own (see [`quiet_zone_clear`]).
+    pub quiet_zone_clear: bool,
 }
 
 /// The OpenCV `PREDEFINED_DICTIONARY_NAME` value of a dictionary name such as `"DICT_4X4_50"`.
@@ -68,6 +72,9 @@ pub struct MarkerDetector {
     ids: Vector<i32>,
     rejected: Vector<Vector<Point2f>>,
     grey: Mat,
+    /// Scratch of [`quiet_zone_clear`]: grey levels outside and inside the border.
+    outer: Vec<f64>,
+    inner: Vec<f64>,
 }
 
 /// Window half-size (px) of the subpixel corner refinement (OpenCV's default is 5).
@@ -98,11 +105,15 @@ impl MarkerDetector {
             ids: Vector::new(),
             rejected: Vector::new(),
             grey: Mat::default(),
+            outer: Vec::new(),
+            inner: Vec::new(),
         })
     }
 
     /// Detects the markers of a BGR or grey image into `out` (cleared first). With a camera,
-    /// each corner is refined by [`refine_corners`] (edge lines; see there).
+    /// each corner is refined by [`refine_corners`] (edge lines; see there). Each detection
+    /// says whether it is seen whole ([`Detection::quiet_zone_clear`]); a caller that needs
+    /// the marker's true corners (a pose, a scale) skips the others.
     pub fn detect(
         &mut self,
         image: &Mat,
@@ -138,10 +149,100 @@ impl MarkerDetector {
                     corners = r;
                 }
             }
-            out.push(Detection { id, corners });
+            let quiet_zone_clear =
+                quiet_zone_clear(src, &corners, &mut self.outer, &mut self.inner);
+            out.push(Detection {
+                id,
+                corners,
+                quiet_zone_clear,
+            });
         }
         Ok(())
     }
+}
+
+/// Distance from a side of [`quiet_zone_clear`]'s quiet-zone samples, in cells of the
+/// smallest dictionary ([`MIN_CELLS_PER_SIDE`]; the middle of a one-cell quiet zone), and
+/// of its border samples, in cells of the largest ([`MAX_CELLS_PER_SIDE`]; inside the black
+/// border of any dictionary).
+const QUIET_OFFSET_CELLS: f64 = 0.5;
+/// Least distance (px) of those samples from the side, beyond its anti-aliased edge.
+const QUIET_MIN_OFFSET_PX: f64 = 1.5;
+/// Least level of a quiet-zone sample, as a fraction of the way from the border's black
+/// to the quiet zone's white. On the real photo of `../shared/data/aruco` the darkest of
+/// each marker's samples is at 0.92–0.97. On the synthetic drives the levels spread from
+/// below 0 to 1 (8 115 of 8 879 detections at 1.0); at 1408² the markers scored, their
+/// errors and floors are the same with any level from 0.3 to 0.8.
+const QUIET_MIN_LEVEL: f64 = 0.6;
+/// Samples per side of [`quiet_zone_clear`] (about one per 2 px, within these bounds).
+const QUIET_SAMPLES: (usize, usize) = (8, 64);
+
+/// Whether a detected marker is seen whole: half a cell outside each side, along its whole
+/// length up to its corners, the image is as bright as the marker's quiet zone (at least
+/// [`QUIET_MIN_LEVEL`] of the way from the black border's median, sampled just inside the
+/// sides, to the brightest tenth of the quiet-zone samples), with every sample inside the
+/// image. ArUco decodes a marker from its bits and takes its corners from the outline of
+/// the dark quad it found: when a mirror, a pillar or the image's edge hides part of the
+/// border or of the quiet zone next to it, that outline follows the occluder, or the edge
+/// refinement ([`refine_corners`]) takes the occluder's edge for the border's, and the
+/// corners (so the marker's pose) are off by up to pixels though the id is right. On the
+/// 1408² synthetic urban drive of seed 1 such detections (the world marker passing behind
+/// the rear-view mirror) were 7 of 26 and made nearly all of the marker metric's floor
+/// (0.93 px, 0.01 px without them). `outer` and `inner` are scratch buffers.
+pub fn quiet_zone_clear(
+    grey: &Mat,
+    c: &[Point2<f64>; 4],
+    outer: &mut Vec<f64>,
+    inner: &mut Vec<f64>,
+) -> bool {
+    outer.clear();
+    inner.clear();
+    let centre = c
+        .iter()
+        .fold(nalgebra::Vector2::zeros(), |s, p| s + p.coords)
+        / 4.0;
+    for k in 0..4 {
+        let (a, b) = (c[k], c[(k + 1) % 4]);
+        let d = b - a;
+        let len = d.norm();
+        if len.is_nan() || len < 2.0 * MIN_CELLS_PER_SIDE {
+            return false;
+        }
+        // The side's normal, turned to point into the marker.
+        let mut n = nalgebra::Vector2::new(-d.y, d.x) / len;
+        if n.dot(&(centre - a.coords)) < 0.0 {
+            n = -n;
+        }
+        let off = (len / MIN_CELLS_PER_SIDE * QUIET_OFFSET_CELLS).max(QUIET_MIN_OFFSET_PX);
+        let off_in = (len / MAX_CELLS_PER_SIDE * QUIET_OFFSET_CELLS).max(QUIET_MIN_OFFSET_PX);
+        let m = ((len / 2.0) as usize).clamp(QUIET_SAMPLES.0, QUIET_SAMPLES.1);
+        for i in 0..=m {
+            let t = i as f64 / m as f64;
+            let p = a + d * t;
+            let Some(v) = bilinear(grey, p.x - n.x * off, p.y - n.y * off) else {
+                return false;
+            };
+            outer.push(v);
+            // On the border, off the adjacent sides' edges.
+            let along = t * len;
+            if along >= 2.0 * off_in && along <= len - 2.0 * off_in {
+                let Some(v) = bilinear(grey, p.x + n.x * off_in, p.y + n.y * off_in) else {
+                    return false;
+                };
+                inner.push(v);
+            }
+        }
+    }
+    if inner.is_empty() {
+        return false;
+    }
+    let darkest_outer = outer.iter().copied().fold(f64::INFINITY, f64::min);
+    let k = outer.len() * 9 / 10;
+    let white = *outer.select_nth_unstable_by(k, f64::total_cmp).1;
+    let k = inner.len() / 2;
+    let black = *inner.select_nth_unstable_by(k, f64::total_cmp).1;
+    let contrast = white - black;
+    contrast >= EDGE_MIN_CONTRAST && darkest_outer >= black + QUIET_MIN_LEVEL * contrast
 }
 
 /// Part of each side used for edge points (the ends, near the corners, are skipped).
@@ -163,6 +264,8 @@ const EDGE_MIN_POINTS: usize = 6;
 const EDGE_MAX_SHIFT_PX: f64 = 1.5;
 /// Marker cells along a side for the 4×4 … 7×7 dictionaries plus border: the smallest (4 + 2).
 const MIN_CELLS_PER_SIDE: f64 = 6.0;
+/// The same, the largest (7 + 2): the black border is at least this part of a side.
+const MAX_CELLS_PER_SIDE: f64 = 9.0;
 
 fn bilinear(g: &Mat, x: f64, y: f64) -> Option<f64> {
     let (x0, y0) = (x.floor(), y.floor());
@@ -484,10 +587,13 @@ mod tests {
                 );
             }
         }
+        // Printed on white paper, all six are seen whole.
+        assert!(out.iter().all(|m| m.quiet_zone_clear));
         // Edge-line refinement on a real photo keeps all six and moves corners by < 1.5 px.
         let mut refined = Vec::new();
         d.detect(&img, Some(&cam), &mut refined).unwrap();
         assert_eq!(refined.len(), 6);
+        assert!(refined.iter().all(|m| m.quiet_zone_clear));
         for (a, b) in out.iter().zip(&refined) {
             assert_eq!(a.id, b.id);
             for j in 0..4 {
@@ -495,6 +601,69 @@ mod tests {
             }
         }
         assert!(MarkerDetector::new("DICT_9X9_1").is_err());
+    }
+
+    /// A 120-px DICT_4X4_50 marker (20-px cells) with its top-left at (x, y) on a white
+    /// 320×240 image.
+    fn marker_on_white(x: i32, y: i32) -> Mat {
+        let dict = aruco::get_predefined_dictionary_i32(0).unwrap();
+        let mut m = Mat::default();
+        aruco::draw_marker(&dict, 7, 120, &mut m, 1).unwrap();
+        let mut img =
+            Mat::new_rows_cols_with_default(240, 320, core::CV_8UC1, core::Scalar::all(255.0))
+                .unwrap();
+        let mut roi = Mat::roi_mut(&mut img, core::Rect::new(x, y, 120, 120)).unwrap();
+        m.copy_to(&mut roi).unwrap();
+        img
+    }
+
+    /// The one detection of `img` (id 7), with and without the edge refinement.
+    fn detect_one(img: &Mat) -> [Detection; 2] {
+        let cam = Camera::pinhole(320, 240, 300.0, 300.0, 160.0, 120.0);
+        let mut d = MarkerDetector::new("DICT_4X4_50").unwrap();
+        let mut plain = Vec::new();
+        d.detect(img, None, &mut plain).unwrap();
+        let mut refined = Vec::new();
+        d.detect(img, Some(&cam), &mut refined).unwrap();
+        assert_eq!(plain.len(), 1, "{plain:?}");
+        assert_eq!(refined.len(), 1, "{refined:?}");
+        assert_eq!(plain[0].id, 7);
+        [plain[0], refined[0]]
+    }
+
+    #[test]
+    fn a_marker_in_its_quiet_zone_is_clear() {
+        for d in detect_one(&marker_on_white(100, 60)) {
+            assert!(d.quiet_zone_clear, "{d:?}");
+        }
+    }
+
+    #[test]
+    fn a_marker_whose_quiet_zone_is_partly_hidden_is_detected_but_not_clear() {
+        // A grey bar (the mirror of the synthetic cabin: 150 of 255) over the white above
+        // the marker's left half, down to 2 px from its border: ArUco still finds the
+        // marker and its id, from the black quad and its bits.
+        let mut img = marker_on_white(100, 60);
+        imgproc::rectangle(
+            &mut img,
+            core::Rect::new(80, 20, 90, 38),
+            core::Scalar::all(150.0),
+            -1,
+            imgproc::LINE_8,
+            0,
+        )
+        .unwrap();
+        for d in detect_one(&img) {
+            assert!(!d.quiet_zone_clear, "{d:?}");
+        }
+    }
+
+    #[test]
+    fn a_marker_against_the_image_edge_is_detected_but_not_clear() {
+        // Its border 5 px from the left edge: the quiet zone there is outside the image.
+        for d in detect_one(&marker_on_white(5, 60)) {
+            assert!(!d.quiet_zone_clear, "{d:?}");
+        }
     }
 
     #[test]

@@ -112,6 +112,7 @@ pub fn markdown(report: &Value) -> String {
                     "id",
                     "frame",
                     "frames_seen",
+                    "frames_partly_hidden",
                     "frames_scored",
                     "reproj_mean_px",
                     "reproj_std_px",

@@ -276,7 +276,10 @@ struct MarkerDetections {
     specs: Vec<crate::capture::replay::MarkerSpec>,
     /// Per dictionary: why its detector could not be made, if so.
     detector_errors: BTreeMap<String, String>,
+    /// The detections seen whole ([`markers::quiet_zone_clear`]), the ones scored.
     obs: BTreeMap<(String, i32), Vec<MarkerObs>>,
+    /// Frames where a marker was detected but partly hidden (not scored).
+    partly_hidden: BTreeMap<(String, i32), usize>,
     unreadable: Vec<String>,
 }
 
@@ -297,6 +300,7 @@ fn detect_markers(sq: &ReplaySequence, opts: &EvalOptions) -> Result<MarkerDetec
             .or_insert_with(|| MarkerDetector::new(&s.dictionary).map_err(|e| e.to_string()));
     }
     let mut obs: BTreeMap<(String, i32), Vec<MarkerObs>> = BTreeMap::new();
+    let mut partly_hidden = BTreeMap::new();
     let mut unreadable = Vec::new();
     let mut found = Vec::new();
     let pb = bar(opts, sq.len(), "markers");
@@ -316,6 +320,10 @@ fn detect_markers(sq: &ReplaySequence, opts: &EvalOptions) -> Result<MarkerDetec
                 continue;
             }
             for d in &found {
+                if !d.quiet_zone_clear {
+                    *partly_hidden.entry((dict.clone(), d.id)).or_default() += 1;
+                    continue;
+                }
                 obs.entry((dict.clone(), d.id))
                     .or_default()
                     .push(MarkerObs {
@@ -335,6 +343,7 @@ fn detect_markers(sq: &ReplaySequence, opts: &EvalOptions) -> Result<MarkerDetec
         specs,
         detector_errors,
         obs,
+        partly_hidden,
         unreadable,
     })
 }
@@ -384,6 +393,8 @@ fn markers_section(
             .map(Vec::as_slice)
             .unwrap_or(&[]);
         o.insert("frames_seen".into(), json!(seen.len()));
+        let hidden = det.partly_hidden.get(&(s.dictionary.clone(), s.id));
+        o.insert("frames_partly_hidden".into(), json!(hidden.unwrap_or(&0)));
         let scale = match branches.get(&s.frame).map(|b| &b.sim3_scale) {
             Some(Ok(sc)) if opts.marker_scale_from_sim3 => *sc,
             _ => 1.0,

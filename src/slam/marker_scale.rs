@@ -155,7 +155,7 @@ impl MarkerScale {
         let det = self
             .dets
             .iter()
-            .filter(|d| self.id.is_none_or(|id| d.id == id))
+            .filter(|d| d.quiet_zone_clear && self.id.is_none_or(|id| d.id == id))
             .min_by_key(|d| d.id);
         let Some(det) = det else {
             return Ok(None);

@@ -166,7 +166,8 @@ impl MarkerDetector {
 /// of its border samples, in cells of the largest ([`MAX_CELLS_PER_SIDE`]; inside the black
 /// border of any dictionary).
 const QUIET_OFFSET_CELLS: f64 = 0.5;
-/// Least distance (px) of those samples from the side, beyond its anti-aliased edge.
+/// Least distance (px) of the quiet-zone samples from the side, beyond its anti-aliased
+/// edge: a marker whose half cell is less is too small to check (18 px a side for 4×4).
 const QUIET_MIN_OFFSET_PX: f64 = 1.5;
 /// Least level of a quiet-zone sample, as a fraction of the way from the border's black
 /// to the quiet zone's white. On the real photo of `../shared/data/aruco` the darkest of
@@ -181,7 +182,8 @@ const QUIET_SAMPLES: (usize, usize) = (8, 64);
 /// length up to its corners, the image is as bright as the marker's quiet zone (at least
 /// [`QUIET_MIN_LEVEL`] of the way from the black border's median, sampled just inside the
 /// sides, to the brightest tenth of the quiet-zone samples), with every sample inside the
-/// image. ArUco decodes a marker from its bits and takes its corners from the outline of
+/// image. A marker too small for that (half a cell under [`QUIET_MIN_OFFSET_PX`]) shows no
+/// sign of a hidden part and counts as clear. ArUco decodes a marker from its bits and takes its corners from the outline of
 /// the dark quad it found: when a mirror, a pillar or the image's edge hides part of the
 /// border or of the quiet zone next to it, that outline follows the occluder, or the edge
 /// refinement ([`refine_corners`]) takes the occluder's edge for the border's, and the
@@ -205,7 +207,7 @@ pub fn quiet_zone_clear(
         let (a, b) = (c[k], c[(k + 1) % 4]);
         let d = b - a;
         let len = d.norm();
-        if len.is_nan() || len < 2.0 * MIN_CELLS_PER_SIDE {
+        if len.is_nan() {
             return false;
         }
         // The side's normal, turned to point into the marker.
@@ -213,7 +215,12 @@ pub fn quiet_zone_clear(
         if n.dot(&(centre - a.coords)) < 0.0 {
             n = -n;
         }
-        let off = (len / MIN_CELLS_PER_SIDE * QUIET_OFFSET_CELLS).max(QUIET_MIN_OFFSET_PX);
+        let off = len / MIN_CELLS_PER_SIDE * QUIET_OFFSET_CELLS;
+        if off < QUIET_MIN_OFFSET_PX {
+            // Too small to tell its quiet zone from the blur of its border: no sign of a
+            // hidden part (ArUco itself keeps detections 3 px from the image's edge).
+            return true;
+        }
         let off_in = (len / MAX_CELLS_PER_SIDE * QUIET_OFFSET_CELLS).max(QUIET_MIN_OFFSET_PX);
         let m = ((len / 2.0) as usize).clamp(QUIET_SAMPLES.0, QUIET_SAMPLES.1);
         for i in 0..=m {

@@ -172,8 +172,9 @@ const QUIET_MIN_OFFSET_PX: f64 = 1.5;
 /// Least level of a quiet-zone sample, as a fraction of the way from the border's black
 /// to the quiet zone's white. On the real photo of `../shared/data/aruco` the darkest of
 /// each marker's samples is at 0.92–0.97. On the synthetic drives the levels spread from
-/// below 0 to 1 (8 115 of 8 879 detections at 1.0); at 1408² the markers scored, their
-/// errors and floors are the same with any level from 0.3 to 0.8.
+/// below 0 to 1 (8 115 of 8 879 detections at 1.0; measured before markers under 18 px
+/// were exempted); at 1408² the markers scored, their errors and floors are the same with
+/// any level from 0.3 to 0.8.
 const QUIET_MIN_LEVEL: f64 = 0.6;
 /// Samples per side of [`quiet_zone_clear`] (about one per 2 px, within these bounds).
 const QUIET_SAMPLES: (usize, usize) = (8, 64);
@@ -183,14 +184,15 @@ const QUIET_SAMPLES: (usize, usize) = (8, 64);
 /// [`QUIET_MIN_LEVEL`] of the way from the black border's median, sampled just inside the
 /// sides, to the brightest tenth of the quiet-zone samples), with every sample inside the
 /// image. A marker too small for that (half a cell under [`QUIET_MIN_OFFSET_PX`]) shows no
-/// sign of a hidden part and counts as clear. ArUco decodes a marker from its bits and takes its corners from the outline of
-/// the dark quad it found: when a mirror, a pillar or the image's edge hides part of the
-/// border or of the quiet zone next to it, that outline follows the occluder, or the edge
-/// refinement ([`refine_corners`]) takes the occluder's edge for the border's, and the
-/// corners (so the marker's pose) are off by up to pixels though the id is right. On the
-/// 1408² synthetic urban drive of seed 1 such detections (the world marker passing behind
-/// the rear-view mirror) were 7 of 26 and made nearly all of the marker metric's floor
-/// (0.93 px, 0.01 px without them). `outer` and `inner` are scratch buffers.
+/// sign of a hidden part and counts as clear. ArUco decodes a marker from its bits and
+/// takes its corners from the outline of the dark quad it found: when a mirror, a pillar or
+/// the image's edge hides part of the border or of the quiet zone next to it, that outline
+/// follows the occluder, or the edge refinement ([`refine_corners`]) takes the occluder's
+/// edge for the border's, and the corners (so the marker's pose) are off by up to pixels
+/// though the id is right. On the 1408² synthetic urban drive of seed 1 such detections
+/// (the world marker passing behind the rear-view mirror) were 7 of 26 and made nearly all
+/// of the marker metric's floor (0.93 px, 0.01 px without them). `outer` and `inner` are
+/// scratch buffers.
 pub fn quiet_zone_clear(
     grey: &Mat,
     c: &[Point2<f64>; 4],
@@ -647,7 +649,7 @@ mod tests {
 
     #[test]
     fn a_marker_whose_quiet_zone_is_partly_hidden_is_detected_but_not_clear() {
-        // A grey bar (the mirror of the synthetic cabin: 150 of 255) over the white above
+        // A mid-grey bar (150 of 255) over the white above
         // the marker's left half, down to 2 px from its border: ArUco still finds the
         // marker and its id, from the black quad and its bits.
         let mut img = marker_on_white(100, 60);

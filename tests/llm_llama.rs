@@ -20,8 +20,14 @@ use std::time::{Duration, Instant};
 
 /// How long the server may take to load the model (1.6–7 s measured; slack for a busy box).
 const STARTUP_LIMIT: Duration = Duration::from_secs(90);
-/// Per-request timeout for the test (a 135M model on 2 shared cores; generous on purpose).
-const REQUEST_TIMEOUT_MS: u64 = 30_000;
+/// Per-request timeout for the test. This test checks the client, the schema and the envelope
+/// against a real server, not its speed: a 135M model on 2 shared cores answered the first
+/// (image-refused, retried) request in 9.9 s on the dev box, and in more than 30 s on one CI
+/// machine, which failed the test on a `late` fallback. Latency is printed, never asserted.
+const REQUEST_TIMEOUT_MS: u64 = 180_000;
+/// How long a round may run before the test gives up on an answer, fallback included: the
+/// request timeout, the recommender's grace, and slack.
+const ROUND_LIMIT: Duration = Duration::from_millis(REQUEST_TIMEOUT_MS + 30_000);
 
 fn venv() -> PathBuf {
     PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/.venv"))
@@ -158,7 +164,11 @@ fn llama_cpp_server_answers_through_the_client_and_the_envelope() {
     for round in 0..2u64 {
         let start = round * 100_000;
         let mut answered = None;
-        for i in start..start + 20_000 {
+        let round_t0 = Instant::now();
+        for i in start.. {
+            if round_t0.elapsed() > ROUND_LIMIT {
+                break;
+            }
             let fuel = if i - start < 2 { 0.5 } else { 0.05 };
             let v = VehicleState {
                 t_ns: i as i64 * 33_333_333,
@@ -184,7 +194,9 @@ fn llama_cpp_server_answers_through_the_client_and_the_envelope() {
             }
             std::thread::sleep(Duration::from_millis(5));
         }
-        let p = answered.expect("an answer (LLM or fallback) arrives");
+        let p = answered.unwrap_or_else(|| {
+            panic!("round {round}: neither an LLM answer nor a fallback within {ROUND_LIMIT:?}")
+        });
         let recs: Vec<_> = r.take_records().collect();
         let rec = recs.last().unwrap();
         eprintln!(

@@ -143,7 +143,7 @@ fn measure(dir: &std::path::Path, label: &str, extra: &str, sample: u64) -> f64 
 }
 
 /// Measured twice: with the defaults, and with both branches' final-map re-solve
-/// (`final_pose_refinement_s`, 3 s cabin and 10 s world by default) after 1 s, so that it
+/// (`final_pose_refinement_s`, 10 s in both by default) after 1 s, so that it
 /// runs on every frame of the difference (frames 40–120 of the 4 s drive; after 10 s it
 /// never would): its per-frame work is one pose-only solve at any delay, only the
 /// observations it holds grow with the delay.

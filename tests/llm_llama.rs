@@ -22,8 +22,9 @@ use std::time::{Duration, Instant};
 const STARTUP_LIMIT: Duration = Duration::from_secs(90);
 /// Per-request timeout for the test. This test checks the client, the schema and the envelope
 /// against a real server, not its speed: a 135M model on 2 shared cores answered the first
-/// (image-refused, retried) request in 9.9 s on the dev box, and in more than 30 s on one CI
-/// machine, which failed the test on a `late` fallback. Latency is printed, never asserted.
+/// (image-refused, retried) request in 7.3–36.2 s on the dev box (4 runs), and in more than
+/// 30 s on one CI machine, which failed the test on a `late` fallback. Latency is printed,
+/// never asserted.
 const REQUEST_TIMEOUT_MS: u64 = 180_000;
 /// How long a round may run before the test gives up on an answer, fallback included: the
 /// request timeout, the recommender's grace, and slack.

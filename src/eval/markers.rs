@@ -649,9 +649,9 @@ mod tests {
 
     #[test]
     fn a_marker_whose_quiet_zone_is_partly_hidden_is_detected_but_not_clear() {
-        // A mid-grey bar (150 of 255) over the white above
-        // the marker's left half, down to 2 px from its border: ArUco still finds the
-        // marker and its id, from the black quad and its bits.
+        // A mid-grey bar (150 of 255) over the white above the marker's left half, down to
+        // 2 px from its border: ArUco still finds the marker and its id, from the black
+        // quad and its bits.
         let mut img = marker_on_white(100, 60);
         imgproc::rectangle(
             &mut img,

@@ -721,7 +721,8 @@ impl BranchConfig {
         /// At 480² the world's marker error is the scale's drift over the drive, which no
         /// single frame's pose can mend: on the seed-1 highway the map's unit in the
         /// marker's first second is 12 % off the Sim(3) fit's (2 % at 1408², 0.5 % with
-        /// `can_speed`), and the metric's own floor is 1.55–7.69 px.
+        /// `can_speed`), and the metric's own floor was 1.55–7.69 px on seeds 1–5 (0.95–10.83 px
+        /// on seeds 1–8 once session 34 scored only the markers seen whole).
         const EXTRA_FINAL_POSE_REFINEMENT_S: f64 = 10.0;
         let base = BranchConfig {
             init_min_parallax_deg: INIT_PARALLAX_DEG,

@@ -439,7 +439,7 @@ fn bad_input_never_panics_nor_reports_invented_poses() {
 /// Measured twice: local mapping in `track` (`sync`), and on its worker as in real time
 /// (`when_ready`: a keyframe frame then costs the tracking thread only the keyframe's
 /// insertion). A third run adds the final-map re-solve (`final_pose_refinement_s`, on in
-/// both branches' defaults at 3 s and 10 s) with a 1 s delay, so that from frame 30 on each
+/// both branches' defaults at 10 s) with a 1 s delay, so that from frame 30 on each
 /// frame also re-solves the frame tracked 1 s before: the re-solve's cost per frame is the
 /// same at any delay (one pose-only solve on that frame's points), only when it starts
 /// differs. Prints the median and the 90th percentile; asserts only that tracking held
